@@ -36,7 +36,7 @@ import numpy as np
 
 from ..plant import ArmModel, PlanarRNSModel
 from ..plant.description import DescriptionError
-from ..plant.parameters import Parameter, override
+from ..plant.parameters import POSITIVE_LENGTH, Parameter, override
 from .task import feedback, task_frame
 
 KINDS = ("rns", "os")
@@ -51,16 +51,17 @@ def controller_parameters(kind: str, centre=(1.41421356, 1.91421356), radius=0.5
     if kind not in KINDS:
         raise DescriptionError(f"unknown controller kind {kind!r}; expected one of {KINDS}")
     params = [
-        Parameter("kp", 100.0, "1/s2", "position gain of the motion feedback (35)"),
-        Parameter("kd", 10.0, "1/s", "velocity gain of the motion feedback (35)"),
-        Parameter("kf", 5.0, "1", "force gain of the force feedback (36)"),
-        Parameter("k_null", 0.0, "1/s", "null-space joint damping K = k_null I: (23) for RNS-C, (6) for OS-C"),
+        Parameter("kp", 100.0, "1/s2", "position gain of the motion feedback (35)", min=0.0),
+        Parameter("kd", 10.0, "1/s", "velocity gain of the motion feedback (35)", min=0.0),
+        Parameter("kf", 5.0, "1", "force gain of the force feedback (36)", min=0.0),
+        Parameter("k_null", 0.0, "1/s", "null-space joint damping K = k_null I: (23) for RNS-C, (6) for OS-C",
+                  min=0.0),
     ]
     if kind == "rns":
         params += [
-            Parameter("k_rl", 0.0, "1", "gain of the reactionless integrability acceleration (21); 1 = on"),
+            Parameter("k_rl", 0.0, "1", "gain of the reactionless integrability acceleration (21); 1 = on", min=0.0),
             Parameter("fb_mode", 0.0, "", "F_B: 0 consistent (Lagrange multiplier under this torque), "
-                                          "1 delayed (measured base force), 2 zero", "Integer"),
+                                          "1 delayed (measured base force), 2 zero", "Integer", min=0, max=2),
             Parameter("printed_33", 0.0, "", "1: the printed (33), without M_Al^T S_dot_v v (diverges)", "Boolean"),
             Parameter("tilde_without_base", 0.0, "", "1: read the tilde matrices of (34) without the base "
                                                      "link (m0 irrelevant)", "Boolean"),
@@ -70,7 +71,7 @@ def controller_parameters(kind: str, centre=(1.41421356, 1.91421356), radius=0.5
     params += [
         Parameter("surface.centre_x", centre[0], "m", "centre of the circular surface, world x"),
         Parameter("surface.centre_z", centre[1], "m", "centre of the circular surface, world z"),
-        Parameter("surface.radius", radius, "m", "radius of the circular surface"),
+        Parameter("surface.radius", radius, "m", "radius of the circular surface", min=POSITIVE_LENGTH),
         Parameter("surface.convex", float(convex), "", "1: convex dome, 0: concave bowl", "Boolean"),
         Parameter("surface.origin_angle", origin_angle, "rad",
                   "angle of (p - c) at the arc's start point (x = 0); -pi/2 for the bowl's bottom"),

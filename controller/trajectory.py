@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from ..plant.description import DescriptionError
-from ..plant.parameters import Parameter, override
+from ..plant.parameters import POSITIVE_LENGTH, POSITIVE_TIME, Parameter, check_values, override
 
 OUTPUTS = ["x_des", "v_des", "a_des", "f_des"]
 
@@ -45,12 +45,14 @@ def trajectory_parameters(n_waypoints: int = 3, waypoints=(0.0, math.radians(45.
                         f"arc angle of waypoint {i} from the arc origin (positive along the tangent t)")
               for i in range(n)]
     params += [Parameter(f"traj.duration{i + 1}", float(du[i]), "s",
-                         f"duration of spline segment {i + 1} (waypoint {i} -> {i + 1}); > 0")
+                         f"duration of spline segment {i + 1} (waypoint {i} -> {i + 1}); > 0", min=POSITIVE_TIME)
                for i in range(n - 1)]
     params += [
-        Parameter("traj.radius", float(radius), "m", "radius of the arc: x_des = radius * arc angle"),
+        Parameter("traj.radius", float(radius), "m", "radius of the arc: x_des = radius * arc angle",
+                  min=POSITIVE_LENGTH),
         Parameter("traj.f_peak", float(f_peak), "N", "desired normal force after the ramp"),
-        Parameter("traj.t_ramp", float(t_ramp), "s", "duration of the quintic force ramp 0 -> f_peak; > 0"),
+        Parameter("traj.t_ramp", float(t_ramp), "s", "duration of the quintic force ramp 0 -> f_peak; > 0",
+                  min=POSITIVE_TIME),
         Parameter("traj.t_start", float(t_start), "s", "start time of the motion and of the force ramp"),
     ]
     return params
@@ -97,16 +99,12 @@ class TrajectoryParameters:
 
 
 def check_vector(values, n_waypoints: int):
-    """Refuse non-positive durations / ramp time and non-finite entries."""
-    names = [p.name for p in trajectory_parameters(n_waypoints)]
+    """Refuse non-positive durations / ramp time / radius and non-finite entries (the parameters' ranges)."""
+    params = trajectory_parameters(n_waypoints)
     values = np.asarray(values, dtype=float)
-    if values.shape != (len(names),):
-        raise DescriptionError(f"trajectory vector needs {len(names)} entries, got shape {values.shape}")
-    for name, v in zip(names, values):
-        if not math.isfinite(v):
-            raise DescriptionError(f"trajectory parameter {name} must be finite, got {v!r}")
-        if (name.startswith("traj.duration") or name == "traj.t_ramp") and v <= 0:
-            raise DescriptionError(f"trajectory parameter {name} must be > 0, got {v!r}")
+    if values.shape != (len(params),):
+        raise DescriptionError(f"trajectory vector needs {len(params)} entries, got shape {values.shape}")
+    check_values(params, values, "trajectory")
 
 
 def trajectory_expressions(t, w, n_waypoints: int):

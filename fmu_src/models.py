@@ -17,6 +17,8 @@ from ..plant import PlantSystem, paper_arm
 from ..plant.parameters import Parameter
 from .spec import FmuSpec, Variable
 
+MIN_SUBSTEP = 1e-7     # s: below it one 1 ms step would take > 1e4 substeps of no use
+
 DESCRIPTIONS = {
     "theta": ("rad", "joint angle (relative)"),
     "theta_dot": ("rad/s", "joint velocity"),
@@ -26,7 +28,7 @@ DESCRIPTIONS = {
 
 def _param_vars(params: list[Parameter], tunable=()) -> list[Variable]:
     return [Variable(p.name, float(p.value), p.unit, p.description, p.type,
-                     "tunable" if p.name in tunable else "fixed") for p in params]
+                     "tunable" if p.name in tunable else "fixed", p.min, p.max) for p in params]
 
 
 def _joint_vars(name, n, description, unit, start=0.0, variability="continuous"):
@@ -50,7 +52,7 @@ def plant_spec(plant: PlantSystem | None = None, model_identifier="rnsfmu_plant"
     params += [Variable(f"theta_dot0[{k}]", 0.0, "rad/s", f"initial joint velocity, joint {k}", variability="fixed")
                for k in range(1, n + 1)]
     params += [Variable("substep", 1.0e-4, "s", "largest RK4 substep of the internal integrator",
-                        variability="fixed", min=1e-9)]
+                        variability="fixed", min=MIN_SUBSTEP)]
     inputs = _joint_vars("tau", n, "joint torque", "N.m")
     outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
                + _plane_vars("ee", axes, "EE position", "m") + _plane_vars("ee_v", axes, "EE velocity", "m/s")

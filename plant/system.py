@@ -20,7 +20,7 @@ import numpy as np
 
 from .description import ArmDescription, DescriptionError
 from .dynamics import ArmModel
-from .parameters import Parameter, override
+from .parameters import POSITIVE_LENGTH, POSITIVE_STIFFNESS, Parameter, override
 from .contact import surface_contact
 
 
@@ -38,9 +38,10 @@ def environment_parameters(desc: ArmDescription, radius=0.5, stiffness=5.0e4, da
     return [
         Parameter(f"surface.centre_{a}", centre[0], "m", f"centre of the circular surface, world {a}"),
         Parameter(f"surface.centre_{b}", centre[1], "m", f"centre of the circular surface, world {b}"),
-        Parameter("surface.radius", radius, "m", "radius of the circular surface"),
-        Parameter("surface.stiffness", stiffness, "N/m", "contact spring constant K along the normal"),
-        Parameter("surface.damping", damping, "N.s/m", "contact damper constant D along the normal"),
+        Parameter("surface.radius", radius, "m", "radius of the circular surface", min=POSITIVE_LENGTH),
+        Parameter("surface.stiffness", stiffness, "N/m", "contact spring constant K along the normal",
+                  min=POSITIVE_STIFFNESS),
+        Parameter("surface.damping", damping, "N.s/m", "contact damper constant D along the normal", min=0.0),
         Parameter("surface.convex", float(convex), "", "1: convex dome (material inside), 0: concave bowl",
                   "Boolean"),
         Parameter("surface.unilateral", float(unilateral), "", "1: unilateral contact f = max(0, K d + D d'), "

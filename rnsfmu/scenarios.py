@@ -38,6 +38,8 @@ import numpy as np
 from .controller.laws import KINDS, controller_parameters
 from .controller.trajectory import check_vector, first_segment_end, trajectory_parameters
 from .plant import PlantSystem, paper_arm
+from .plant.description import DescriptionError
+from .plant.parameters import check_values
 
 
 class ScenarioError(ValueError):
@@ -50,14 +52,22 @@ TRAJECTORY_KEYS = ("waypoints_deg", "waypoints", "durations", "radius", "f_peak"
 THETA_DOT0_RULES = ("zero", "jacobian_nullspace")
 ARMS = ("paper3r",)
 REL_TOL = 1e-9
+MAX_SAMPLES = 2_000_000             # largest run (sampling periods) a scenario may ask for: the result
+                                    # table holds one row per sample (~0.5 GB at 2e6 rows)
+SINGULAR_SV = 1e-3                  # smallest / largest singular value of the EE Jacobian at theta0
+MIN_SUBSTEP = 1e-7                  # s, the plant FMU's declared minimum of `substep`
 
 
 @functools.lru_cache(maxsize=None)
 def _raw_file() -> dict:
-    text = resources.files("rnsfmu").joinpath("scenarios.toml").read_text(encoding="utf-8")
-    data = tomllib.loads(text)
-    if "defaults" not in data or "scenarios" not in data:
-        raise ScenarioError("scenarios.toml needs a [defaults] table and [scenarios.NAME] tables")
+    path = resources.files("rnsfmu").joinpath("scenarios.toml")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ScenarioError(f"{path}: not a readable TOML file: {exc}") from None
+    if not isinstance(data.get("defaults"), dict) or not isinstance(data.get("scenarios"), dict) or not all(
+            isinstance(v, dict) for v in data["scenarios"].values()):
+        raise ScenarioError(f"{path}: needs a [defaults] table and [scenarios.NAME] tables")
     return data
 
 
@@ -244,14 +254,17 @@ def _n_waypoints(traj: dict) -> int:
 def _steps(stop_time, sampling_period, substep) -> tuple[int, int]:
     if sampling_period <= 0:
         raise ScenarioError(f"sampling_period must be > 0, got {sampling_period!r}")
-    if substep <= 0:
-        raise ScenarioError(f"substep must be > 0, got {substep!r}")
+    if substep < MIN_SUBSTEP:
+        raise ScenarioError(f"substep = {substep!r} s is outside its valid range [{MIN_SUBSTEP:g}, inf) s")
     if stop_time <= 0:
         raise ScenarioError(f"stop_time must be > 0, got {stop_time!r}")
     n_sub = round(sampling_period / substep)
     if n_sub < 1 or abs(n_sub * substep - sampling_period) > REL_TOL * sampling_period:
         raise ScenarioError(f"substep {substep!r} s does not divide the sampling period {sampling_period!r} s "
                             f"(ratio {sampling_period / substep!r}, relative tolerance {REL_TOL})")
+    if stop_time / sampling_period > MAX_SAMPLES:
+        raise ScenarioError(f"stop_time / sampling_period = {stop_time:g} s / {sampling_period:g} s = "
+                            f"{stop_time / sampling_period:.3g} samples, more than the {MAX_SAMPLES:,} a run may have")
     n_samples = round(stop_time / sampling_period)
     if n_samples < 1 or abs(n_samples * sampling_period - stop_time) > REL_TOL * stop_time:
         raise ScenarioError(f"stop_time {stop_time!r} s is not a multiple of the sampling period "
@@ -273,6 +286,24 @@ def load_scenario(name: str, **overrides) -> Scenario:
     return _resolve(name, raw)
 
 
+def _check(params, values, name: str, what: str) -> None:
+    try:
+        check_values(params, values, what)
+    except DescriptionError as exc:
+        raise ScenarioError(f"scenario {name!r}: {exc}") from None
+
+
+def _check_pose(plant: PlantSystem, theta0, p_arm, name: str) -> None:
+    """Refuse a singular start pose: the task Jacobian (EE position in the arm's plane) loses rank."""
+    J = np.array(plant.arm.functions()["J6"](theta0, p_arm))[list(plant.desc.plane), :]
+    sv = np.linalg.svd(J, compute_uv=False)
+    if sv[-1] < SINGULAR_SV * max(sv[0], 1e-300):
+        raise ScenarioError(f"scenario {name!r}: theta0 = {np.degrees(theta0).round(6).tolist()} deg is a singular "
+                            f"configuration (smallest singular value of the EE Jacobian {sv[-1]:.3g}, "
+                            f"{sv[-1] / max(sv[0], 1e-300):.3g} of the largest; it must be >= {SINGULAR_SV:g}): "
+                            f"the laws cannot resolve the task there; bend the arm")
+
+
 def _resolve(name: str, raw: dict) -> Scenario:
     arm_name = raw.get("arm", "paper3r")
     plant = plant_system(arm_name)
@@ -290,9 +321,11 @@ def _resolve(name: str, raw: dict) -> Scenario:
             raise ScenarioError(f"scenario {name!r}: unknown plant parameter {key!r}; valid: {', '.join(pnames)}")
     pvals = {k: _float(v, f"plant parameter {k}") for k, v in pvals.items()}
     q = plant.vector(**{k: v for k, v in pvals.items()})
+    _check(plant.params, q, name, "plant")
     fns = arm.functions()
     p_arm = q[:arm.np]
     plane = list(desc.plane)
+    _check_pose(plant, theta0, p_arm, name)
     ee0 = np.array(fns["ee"](theta0, p_arm)[0]).ravel()[plane]
     ax = "xyz"
     cx, cz = (f"surface.centre_{ax[i]}" for i in plane)
@@ -320,6 +353,7 @@ def _resolve(name: str, raw: dict) -> Scenario:
                                 f"{', '.join(cnames)}")
         cvals[key] = _float(value, f"controller parameter {key}")
     c = np.array([cvals[k] for k in cnames])
+    _check(cparams, c, name, f"{kind} controller")
 
     # --- trajectory
     traj = dict(raw["trajectory"])
