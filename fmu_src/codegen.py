@@ -209,6 +209,46 @@ def _c_double(x: float) -> str:
     return r if any(ch in r for ch in ".eE") else r + ".0"
 
 
+def guid_hash(guid: str) -> int:
+    """FNV-1a, 32 bit, of the GUID's bytes: what the wrapper's guid_hash() computes."""
+    h = 2166136261
+    for b in guid.encode():
+        h = ((h ^ b) * 16777619) & 0xFFFFFFFF
+    return h
+
+
+def _bounds(r: Row) -> tuple[str, str]:
+    """C text of (min, max) of a row of the variable table.
+
+    Inclusive; None is unbounded (-HUGE_VAL / HUGE_VAL). Boolean variables are 0..1
+    whatever the spec says (FMI 2.0 has no min/max on Boolean). The wrapper refuses
+    a set value, a restored state or an initialisation outside them; a start value
+    outside them could never be used and is a SpecError."""
+    v = r.var
+    if v.type == "Boolean":
+        return _c_double(0.0), _c_double(1.0)
+    lo = hi = None
+    for name, b in (("min", v.min), ("max", v.max)):
+        if b is None:
+            continue
+        if isinstance(b, bool) or not _finite(b):
+            raise SpecError(f"{r.kind} {v.name}: {name} {b!r} is not a finite number (None: unbounded)")
+        if v.type == "Integer" and float(b) != int(b):
+            raise SpecError(f"{r.kind} {v.name}: Integer {name} {b!r} is not an integer")
+        if name == "min":
+            lo = float(b)
+        else:
+            hi = float(b)
+    if lo is not None and hi is not None and lo > hi:
+        raise SpecError(f"{r.kind} {v.name}: min {lo!r} > max {hi!r}")
+    if r.kind != "output" and v.start is not None:
+        if (lo is not None and float(v.start) < lo) or (hi is not None and float(v.start) > hi):
+            raise SpecError(f"{r.kind} {v.name}: start {v.start!r} is outside [min, max] = "
+                            f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]")
+    return (_c_double(lo) if lo is not None else "-HUGE_VAL",
+            _c_double(hi) if hi is not None else "HUGE_VAL")
+
+
 def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], guid: str,
                   casadi_header: str) -> str:
     """The text of ``model_config.h``."""
@@ -254,13 +294,18 @@ def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], 
         n = fns[key].name()
         for s in ("ARG", "RES", "IW", "W"):
             lines.append(f"typedef char cfg_check_{key}_{s.lower()}[({n}_SZ_{s} <= CFG_SZ_{s}) ? 1 : -1];")
-    lines += ["", "/* {vr, kind, index, type, variability, start, name} */",
+    lines += ["", "/* FNV-1a 32 of CFG_GUID: the per-FMU part of the instance tag (checked at start-up) */",
+              f"#define CFG_GUID_HASH {guid_hash(guid):#010x}ul",
+              "", "/* {vr, kind, index, type, variability, start, min, max, name};",
+              " * min/max inclusive, -HUGE_VAL/HUGE_VAL: unbounded (math.h comes first) */",
               "#define CFG_VARIABLES { \\"]
     for r in table:
         start = 0.0 if r.kind == "output" or r.var.start is None else float(r.var.start)
         if r.var.type == "Boolean" and r.kind != "output":
             start = 1.0 if start else 0.0
+        lo, hi = _bounds(r)
         lines.append(f"    {{{r.vr}u, {kinds[r.kind]}, {r.index}u, {C_TYPES[r.var.type]}, "
-                     f"{C_VARIABILITY[r.variability]}, {_c_double(start)}, {_c_string(r.var.name)}}}, \\")
+                     f"{C_VARIABILITY[r.variability]}, {_c_double(start)}, {lo}, {hi}, "
+                     f"{_c_string(r.var.name)}}}, \\")
     lines += ["}", "", "#endif /* RNSFMU_MODEL_CONFIG_H */", ""]
     return "\n".join(lines)

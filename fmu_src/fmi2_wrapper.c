@@ -11,6 +11,11 @@
  *     dder0(x, u, p, t, du, dp) -> dy  (x = init(p): initialization mode)
  * A doStep of length H takes n = ceil(H / h_max - 1e-9) equal substeps, h_max
  * being the value of the substep parameter (one substep when there is none).
+ * The work of one doStep is bounded: n > RNS_MAX_SUBSTEPS (1e6) is refused
+ * before anything is computed with fmi2Discard, the state left at t0,
+ * fmi2LastSuccessfulTime = t0 and the instance in stepFailed (FMI 2.0 section
+ * 4.2.4: the master may then get values and status, set an FMU state back,
+ * reset or terminate); the master takes smaller communication steps.
  *
  * Rules kept here:
  * - no global mutable state: everything lives in the instance, allocated with
@@ -23,6 +28,17 @@
  *   result) returns fmi2Error and moves the instance to the error state, from
  *   which only fmi2Reset, fmi2FreeInstance, fmi2SetFMUstate, getters and the
  *   FMU-state functions are accepted (FMI 2.0 section 2.1.3, fmi2Error);
+ * - values are checked against the variable table: finite, Integer integral,
+ *   Boolean 0/1, within min/max (inclusive, from modelDescription.xml) for
+ *   parameters and inputs, in fmi2SetXXX (all elements first, then applied),
+ *   at fmi2ExitInitializationMode, and in every FMU state restored
+ *   (fmi2SetFMUstate, fmi2DeSerializeFMUstate, which also check times, flags
+ *   and the state-machine state);
+ * - an instance carries a tag per FMU, RNS_INSTANCE_MAGIC ^ CFG_GUID_HASH: all
+ *   FMUs share this wrapper, and the handle of another FMU's instance (another
+ *   Instance layout) is refused before anything else of it is read. FMU states
+ *   carry the GUID hash and their owner instance, and are kept in a doubly
+ *   linked list of that instance; fmi2FreeInstance frees the ones still open;
  * - never crash the importer: NULL pointers and sizes are checked.
  */
 #include <math.h>
@@ -47,12 +63,16 @@
 #define RNS_MSG_MAX 1024
 #define RNS_INSTANCE_MAGIC 0x524e5331u /* "RNS1" */
 #define RNS_STATE_MAGIC 0x524e5353u    /* "RNSS" */
+/* The tag of this FMU's instances: differs between FMUs (GUIDs), so that one
+ * FMU's library refuses another's instance handle. */
+#define RNS_INSTANCE_TAG ((unsigned int)((RNS_INSTANCE_MAGIC ^ CFG_GUID_HASH) & 0xffffffffu))
 
 /* Relative tolerance for currentCommunicationPoint against the instance
- * time, and the largest number of substeps one doStep may take. */
+ * time, and the largest number of substeps one doStep may take (beyond it:
+ * fmi2Discard, see the top of this file; the message names 1e6). */
 #define RNS_TIME_TOL_REL 1e-9
 #define RNS_TIME_TOL_ABS 1e-12
-#define RNS_MAX_SUBSTEPS 100000000.0
+#define RNS_MAX_SUBSTEPS 1000000.0
 
 /* Compile-time check that the work sizes written by the builder cover every
  * generated function (the CasADi header defines <name>_SZ_ARG etc.). */
@@ -60,6 +80,7 @@
 RNS_STATIC_ASSERT(CFG_SZ_ARG >= 6, sz_arg_min);
 RNS_STATIC_ASSERT(CFG_SZ_RES >= 1, sz_res_min);
 RNS_STATIC_ASSERT(sizeof(double) == 8, double_is_64_bit);
+RNS_STATIC_ASSERT(RNS_INSTANCE_TAG != 0u && RNS_INSTANCE_TAG != RNS_INSTANCE_MAGIC, tag_per_fmu);
 
 /* ---------------------------------------------------------- state machine */
 
@@ -124,9 +145,12 @@ typedef struct {
 typedef int (*CasadiFn)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
                         casadi_real *w, int mem);
 
-typedef struct {
-    unsigned int magic;
+typedef struct Snapshot Snapshot;
+
+typedef struct Instance {
+    unsigned int magic;        /* RNS_INSTANCE_TAG; first member in every FMU's Instance */
     ModelData d;
+    Snapshot *states;          /* FMU states of this instance (doubly linked), or NULL */
     /* importer */
     char name[RNS_NAME_MAX];
     fmi2CallbackLogger logger;
@@ -145,14 +169,21 @@ typedef struct {
     casadi_real w[CFG_DIM(CFG_SZ_W)];
 } Instance;
 
-/* An FMU state copy (fmi2GetFMUstate). guid_hash refuses a state of another FMU. */
-typedef struct {
+/* An FMU state copy (fmi2GetFMUstate). guid_hash refuses a state of another
+ * FMU (magic and guid_hash come first in every FMU's Snapshot), owner one of
+ * another instance of this FMU. prev/next: the owner's list of open states,
+ * freed at fmi2FreeInstance. The pointers are here, ModelData stays plain. */
+struct Snapshot {
     unsigned int magic;
     unsigned long guid_hash;
+    const Instance *owner;
+    Snapshot *prev, *next;
     ModelData d;
-} Snapshot;
+};
 
 static const CfgVariable cfg_vars[CFG_DIM(NV)] = CFG_VARIABLES;
+
+static void free_snapshot(Instance *S, Snapshot *s);
 
 /* -------------------------------------------------------------- helpers */
 
@@ -203,7 +234,7 @@ static const char *type_name(CfgType type)
 static Instance *get_instance(fmi2Component c)
 {
     Instance *S = (Instance *)c;
-    if (S == NULL || S->magic != RNS_INSTANCE_MAGIC)
+    if (S == NULL || S->magic != RNS_INSTANCE_TAG)
         return NULL;
     return S;
 }
@@ -370,6 +401,50 @@ static int settable(Instance *S, const char *fname, const CfgVariable *v)
     return 1;
 }
 
+/* Why value cannot be the value of v, or NULL if it can: finite, Integer
+ * integral and an fmi2Integer, Boolean 0/1, within [min, max]. */
+static const char *value_problem(const CfgVariable *v, double value)
+{
+    if (!isfinite(value))
+        return "is not finite";
+    if (v->type == CFG_TYPE_INTEGER) {
+        if (value != floor(value))
+            return "is not an integer";
+        if (!(value >= -2147483648.0 && value <= 2147483647.0))
+            return "does not fit an fmi2Integer";
+    }
+    if (v->type == CFG_TYPE_BOOLEAN && value != 0.0 && value != 1.0)
+        return "is not a Boolean (0 or 1)";
+    if (value < v->min || value > v->max)
+        return "is outside its range [min, max]";
+    return NULL;
+}
+
+/* value_problem with a logged reason naming variable, value and range. */
+static int check_value(Instance *S, const char *fname, const CfgVariable *v, double value)
+{
+    const char *why = value_problem(v, value);
+    if (why == NULL)
+        return 1;
+    LOG_ERR(S, "%s: %s %s = %.16g %s (%s, range [%.16g, %.16g])", fname, kind_name(v->kind),
+            v->name, value, why, type_name(v->type), v->min, v->max);
+    return 0;
+}
+
+/* Every parameter and input of d admissible? (the first problem is logged) */
+static int check_values(Instance *S, const char *fname, const ModelData *d)
+{
+    int i;
+    for (i = 0; i < NV; i++) {
+        const CfgVariable *v = &cfg_vars[i];
+        if (v->kind == CFG_KIND_PARAMETER && !check_value(S, fname, v, d->p[v->index]))
+            return 0;
+        if (v->kind == CFG_KIND_INPUT && !check_value(S, fname, v, d->u[v->index]))
+            return 0;
+    }
+    return 1;
+}
+
 static double get_value(Instance *S, const CfgVariable *v)
 {
     switch (v->kind) {
@@ -487,7 +562,8 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     memset(S, 0, sizeof *S);
-    S->magic = RNS_INSTANCE_MAGIC;
+    S->magic = RNS_INSTANCE_TAG;
+    S->states = NULL;
     for (i = 0; i + 1 < RNS_NAME_MAX && instanceName[i] != '\0'; i++)
         S->name[i] = instanceName[i];
     S->name[i] = '\0';
@@ -498,12 +574,18 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     S->logging_on = loggingOn ? 1 : 0;
     S->log_categories = LOG_ERROR | LOG_WARNING;
     for (i = 0; i < (size_t)NV; i++)
-        if (cfg_vars[i].vr != i) {
+        if (cfg_vars[i].vr != i || !(cfg_vars[i].min <= cfg_vars[i].max)) {
             LOG_ERR(S, "fmi2Instantiate: corrupt variable table (row %u)", (unsigned)i);
             S->magic = 0;
             S->free_memory(S);
             return NULL;
         }
+    if (guid_hash() != CFG_GUID_HASH) {
+        LOG_ERR(S, "fmi2Instantiate: CFG_GUID_HASH does not match CFG_GUID (corrupt model_config.h)");
+        S->magic = 0;
+        S->free_memory(S);
+        return NULL;
+    }
     set_start_values(S);
     LOG_CALL(S, "fmi2Instantiate: %s", CFG_MODEL_IDENTIFIER);
     return S;
@@ -515,6 +597,8 @@ void fmi2FreeInstance(fmi2Component c)
     if (S == NULL)
         return;
     LOG_CALL(S, "fmi2FreeInstance");
+    while (S->states != NULL) /* FMU states still open belong to the instance */
+        free_snapshot(S, S->states);
     S->magic = 0;
     S->free_memory(S);
 }
@@ -555,6 +639,13 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
     fmi2Status st;
     BEGIN("fmi2ExitInitializationMode", MASK_ExitInitializationMode);
+    /* Defensive: never initialise from a value out of range (the setters
+     * refuse them; this catches anything else). A usage error: the instance
+     * stays in initializationMode, where the value can be set right. */
+    if (!check_values(S, "fmi2ExitInitializationMode", &S->d)) {
+        LOG_ERR(S, "fmi2ExitInitializationMode: not initialised (a value is out of range)");
+        return fmi2Error;
+    }
     st = ensure_x(S, "fmi2ExitInitializationMode");
     if (st != fmi2OK) {
         S->d.state = ST_ERROR;
@@ -649,7 +740,17 @@ fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
     return fmi2OK;
 }
 
-/* Check every element first, then apply: a refused call changes nothing. */
+/* Element i of the one non-NULL value array of a setter, as a double. */
+static double set_value_at(size_t i, const double *values_real, const fmi2Integer *values_int,
+                           const fmi2Boolean *values_bool)
+{
+    return values_real != NULL  ? values_real[i]
+           : values_int != NULL ? (double)values_int[i]
+                                : (values_bool[i] ? 1.0 : 0.0);
+}
+
+/* Check every element first (type, settable now, value: check_value), then
+ * apply: a refused call changes nothing. */
 static fmi2Status set_values(Instance *S, const char *fname, const fmi2ValueReference vr[],
                              size_t nvr, CfgType type, const double *values_real,
                              const fmi2Integer *values_int, const fmi2Boolean *values_bool)
@@ -657,20 +758,12 @@ static fmi2Status set_values(Instance *S, const char *fname, const fmi2ValueRefe
     size_t i;
     for (i = 0; i < nvr; i++) {
         const CfgVariable *v = lookup(S, fname, vr[i], type);
-        if (v == NULL || !settable(S, fname, v))
+        if (v == NULL || !settable(S, fname, v) ||
+            !check_value(S, fname, v, set_value_at(i, values_real, values_int, values_bool)))
             return fmi2Error;
-        if (values_real != NULL && !isfinite(values_real[i])) {
-            LOG_ERR(S, "%s: %s %s = %g is not finite", fname, kind_name(v->kind), v->name,
-                    values_real[i]);
-            return fmi2Error;
-        }
     }
-    for (i = 0; i < nvr; i++) {
-        double value = values_real != NULL  ? values_real[i]
-                       : values_int != NULL ? (double)values_int[i]
-                                            : (values_bool[i] ? 1.0 : 0.0);
-        put_value(S, &cfg_vars[vr[i]], value);
-    }
+    for (i = 0; i < nvr; i++)
+        put_value(S, &cfg_vars[vr[i]], set_value_at(i, values_real, values_int, values_bool));
     return fmi2OK;
 }
 
@@ -723,13 +816,19 @@ static Snapshot *get_snapshot(Instance *S, const char *fname, fmi2FMUstate state
         LOG_ERR(S, "%s: FMUstate is NULL", fname);
         return NULL;
     }
-    if (s->magic != RNS_STATE_MAGIC || s->guid_hash != guid_hash()) {
+    if (s->magic != RNS_STATE_MAGIC || s->guid_hash != CFG_GUID_HASH) {
         LOG_ERR(S, "%s: FMUstate was not made by this FMU (" CFG_MODEL_IDENTIFIER ")", fname);
+        return NULL;
+    }
+    if (s->owner != S) {
+        LOG_ERR(S, "%s: FMUstate was made by another instance of " CFG_MODEL_IDENTIFIER
+                   " (an FMU state belongs to its instance; serialize it to move it)", fname);
         return NULL;
     }
     return s;
 }
 
+/* A new FMU state, owned by S and linked at the head of S's list. */
 static Snapshot *new_snapshot(Instance *S, const char *fname)
 {
     Snapshot *s = (Snapshot *)S->allocate_memory(1, sizeof(Snapshot));
@@ -739,8 +838,75 @@ static Snapshot *new_snapshot(Instance *S, const char *fname)
     }
     memset(s, 0, sizeof *s);
     s->magic = RNS_STATE_MAGIC;
-    s->guid_hash = guid_hash();
+    s->guid_hash = CFG_GUID_HASH;
+    s->owner = S;
+    s->prev = NULL;
+    s->next = S->states;
+    if (S->states != NULL)
+        S->states->prev = s;
+    S->states = s;
     return s;
+}
+
+/* Unlink s from its owner's list and give it back to the importer. */
+static void free_snapshot(Instance *S, Snapshot *s)
+{
+    if (s->prev != NULL)
+        s->prev->next = s->next;
+    else
+        S->states = s->next;
+    if (s->next != NULL)
+        s->next->prev = s->prev;
+    s->magic = 0;
+    s->owner = NULL;
+    s->prev = s->next = NULL;
+    S->free_memory(s);
+}
+
+/* Is d a state this FMU can be in? All four times finite, start_time <= time,
+ * stop_time >= start_time when defined, flags 0/1, one state-machine state,
+ * x, u, p, y finite, p and u admissible (check_value). The first problem is
+ * logged. Used on every FMU state restored or deserialized. */
+static int check_data(Instance *S, const char *fname, const ModelData *d)
+{
+    const unsigned int st = (unsigned int)d->state;
+    if (!isfinite(d->time) || !isfinite(d->start_time) || !isfinite(d->stop_time) ||
+        !isfinite(d->last_successful_time)) {
+        LOG_ERR(S, "%s: FMU state with a non-finite time (time %g, start_time %g, stop_time %g, "
+                   "last_successful_time %g)", fname, d->time, d->start_time, d->stop_time,
+                d->last_successful_time);
+        return 0;
+    }
+    if (!(d->start_time <= d->time)) {
+        LOG_ERR(S, "%s: FMU state with time %.17g before start_time %.17g", fname, d->time,
+                d->start_time);
+        return 0;
+    }
+    if ((d->stop_time_defined != 0 && d->stop_time_defined != 1) ||
+        (d->x_valid != 0 && d->x_valid != 1) || (d->y_valid != 0 && d->y_valid != 1)) {
+        LOG_ERR(S, "%s: FMU state with a flag not 0/1 (stop_time_defined %d, x_valid %d, "
+                   "y_valid %d)", fname, d->stop_time_defined, d->x_valid, d->y_valid);
+        return 0;
+    }
+    if (d->stop_time_defined && !(d->stop_time >= d->start_time)) {
+        LOG_ERR(S, "%s: FMU state with stop_time %g before start_time %g", fname, d->stop_time,
+                d->start_time);
+        return 0;
+    }
+    if (d->state <= 0 || (st & ~(unsigned int)ST_ANY) != 0 || (st & (st - 1u)) != 0) {
+        LOG_ERR(S, "%s: FMU state with an invalid state-machine state %d", fname, d->state);
+        return 0;
+    }
+    if (!all_finite(d->x, NX) || !all_finite(d->u, NU) || !all_finite(d->p, NP) ||
+        !all_finite(d->y, NY)) {
+        LOG_ERR(S, "%s: FMU state with a non-finite value in x, u, p or y", fname);
+        return 0;
+    }
+    if (!check_values(S, fname, d)) {
+        LOG_ERR(S, "%s: FMU state refused (a parameter or input is not admissible)", fname);
+        return 0;
+    }
+    return 1;
 }
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
@@ -769,7 +935,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
     Snapshot *s;
     BEGIN("fmi2SetFMUstate", MASK_FMUstate);
     s = get_snapshot(S, "fmi2SetFMUstate", FMUstate);
-    if (s == NULL)
+    if (s == NULL || !check_data(S, "fmi2SetFMUstate", &s->d))
         return fmi2Error;
     S->d = s->d;
     return fmi2OK;
@@ -784,8 +950,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     s = get_snapshot(S, "fmi2FreeFMUstate", *FMUstate);
     if (s == NULL)
         return fmi2Error;
-    s->magic = 0;
-    S->free_memory(s);
+    free_snapshot(S, s);
     *FMUstate = NULL;
     return fmi2OK;
 }
@@ -939,7 +1104,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     ModelData d;
     Snapshot *s;
     size_t pos;
-    unsigned long state;
+    unsigned long state, flags[3];
     int i;
     BEGIN("fmi2DeSerializeFMUstate", MASK_FMUstate);
     NEED(serializedState, 1, "fmi2DeSerializeFMUstate", "serializedState");
@@ -985,9 +1150,17 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     d.stop_time = get_f64(b + 112);
     d.last_successful_time = get_f64(b + 120);
     state = get_u32(b + 128);
-    d.stop_time_defined = get_u32(b + 132) != 0;
-    d.x_valid = get_u32(b + 136) != 0;
-    d.y_valid = get_u32(b + 140) != 0;
+    for (i = 0; i < 3; i++) {
+        flags[i] = get_u32(b + 132 + 4 * i);
+        if (flags[i] > 1ul) {
+            LOG_ERR(S, "fmi2DeSerializeFMUstate: flag %lu at offset %d is not 0/1", flags[i],
+                    132 + 4 * i);
+            return fmi2Error;
+        }
+    }
+    d.stop_time_defined = (int)flags[0];
+    d.x_valid = (int)flags[1];
+    d.y_valid = (int)flags[2];
     if (state == 0 || (state & ~(unsigned long)ST_ANY) != 0 || (state & (state - 1)) != 0) {
         LOG_ERR(S, "fmi2DeSerializeFMUstate: invalid state-machine state %lu", state);
         return fmi2Error;
@@ -998,6 +1171,9 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     for (i = 0; i < NU; i++, pos += 8) d.u[i] = get_f64(b + pos);
     for (i = 0; i < NP; i++, pos += 8) d.p[i] = get_f64(b + pos);
     for (i = 0; i < NY; i++, pos += 8) d.y[i] = get_f64(b + pos);
+    /* every field, before anything is allocated or overwritten */
+    if (!check_data(S, "fmi2DeSerializeFMUstate", &d))
+        return fmi2Error;
     if (*FMUstate == NULL) {
         s = new_snapshot(S, "fmi2DeSerializeFMUstate");
         if (s == NULL)
@@ -1139,10 +1315,17 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
             return fmi2Error;
         }
         ratio = ceil(H / hmax - 1e-9);
-        if (ratio > RNS_MAX_SUBSTEPS) {
-            LOG_ERR(S, "%s: %g substeps of %s = %g needed, more than %g", fname, ratio,
-                    CFG_SUBSTEP_NAME, hmax, RNS_MAX_SUBSTEPS);
-            return fmi2Error;
+        if (!(ratio <= RNS_MAX_SUBSTEPS)) {
+            /* Bounded work per call: refuse before computing anything. Not a
+             * usage error: the step is discarded (FMI 2.0 section 4.2.3), the
+             * state stays at t0, and the instance is in stepFailed. */
+            log_message(S, fmi2Discard, LOG_ERROR,
+                        "%s: communicationStepSize %g needs %.0f substeps of %s = %g, more "
+                        "than 1e6 per doStep; take smaller communication steps",
+                        fname, H, ratio, CFG_SUBSTEP_NAME, hmax);
+            S->d.last_successful_time = S->d.time;
+            S->d.state = ST_STEP_FAILED;
+            return fmi2Discard;
         }
         n = ratio < 1.0 ? 1 : (long)ratio;
     }

@@ -4,9 +4,11 @@
  * rnsfmu.fmu.builder generates.
  *
  * The wrapper is written once; everything model-specific is data in
- * model_config.h: the variable table, the sizes of p, u, y, x, the GUID, the
- * names of the CasADi-generated entry points and their work-array sizes.
- * Portable C99: no POSIX calls, no compiler extensions.
+ * model_config.h: the variable table, the sizes of p, u, y, x, the GUID and
+ * its FNV-1a 32 hash CFG_GUID_HASH (the per-FMU instance tag, see
+ * fmi2_wrapper.c), the names of the CasADi-generated entry points and their
+ * work-array sizes. model_config.h is included after <math.h> (its table uses
+ * HUGE_VAL). Portable C99: no POSIX calls, no compiler extensions.
  */
 #ifndef RNSFMU_FMI2_WRAPPER_H
 #define RNSFMU_FMI2_WRAPPER_H
@@ -42,6 +44,9 @@ typedef struct {
     CfgType type;
     CfgVariability variability;
     double start;             /* start value (parameters, inputs); 0 for outputs */
+    double min, max;          /* inclusive range; -HUGE_VAL / HUGE_VAL: unbounded;
+                                 Boolean: 0, 1. Enforced on parameters and inputs
+                                 (set, restored state, end of initialization) */
     const char *name;         /* for log messages */
 } CfgVariable;
 
