@@ -134,7 +134,7 @@ def cmd_run(args) -> int:
                                          delay=delay)
     out = Path(args.out)
     if error:
-        print(f"rnsfmu: {error} (rows so far written to {out / (name + '.csv')})", file=sys.stderr)
+        print(f"rnsfmu: error: {one_line(error)} (rows so far written to {out / (name + '.csv')})", file=sys.stderr)
         return 1
     width = max(map(len, metrics))
     for k, v in metrics.items():
@@ -273,19 +273,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(text) -> str:
+    """A message on one line (an FMU's log lines joined with ' | ')."""
+    return " | ".join(ln.strip() for ln in str(text).splitlines() if ln.strip())
+
+
+def _terminate(signum, frame):
+    """SIGTERM unwinds like Ctrl-C, so every temporary folder is removed on the way out."""
+    raise SystemExit(128 + signum)
+
+
 def main(argv=None) -> int:
+    import os
+    import signal
     parser = build_parser()
     args = parser.parse_args(argv)
     from .scenarios import ScenarioError
     from .ssp import SSPError
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args.handler(args) or 0)
     except (ScenarioError, DescriptionError, UsageError, SSPError) as exc:
-        print(f"rnsfmu: error: {exc}", file=sys.stderr)
+        print(f"rnsfmu: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("rnsfmu: interrupted", file=sys.stderr)
         return 130
+    except SystemExit as exc:
+        if exc.code == 128 + signal.SIGTERM:
+            print("rnsfmu: terminated (SIGTERM)", file=sys.stderr)
+        raise
+    except Exception as exc:  # noqa: BLE001 - a bug of ours: one line, the traceback on request
+        if os.environ.get("RNSFMU_DEBUG"):
+            raise
+        print(f"rnsfmu: internal error: {type(exc).__name__}: {one_line(exc)} (set RNSFMU_DEBUG=1 for the "
+              f"traceback)", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ import json
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -62,12 +63,19 @@ def simulate_libcosim(path, step=None, stop=None, progress=False, timeout: float
     """Run the archive on libcosim (Jacobi); the same RawResult as :func:`rnsfmu.ssp.runner.simulate`."""
     del progress  # libcosim runs in one call
     path = Path(path).resolve()
+    if not path.is_file():
+        raise SSPError(f"{path}: no such file")
     with tempfile.TemporaryDirectory(prefix="rnsfmu-cosim-") as tmp:
-        info = load(path, tmp)                          # every check libcosim does not do
+        # libcosim extracts what it is given without checking member names: it gets our own copy, and
+        # only after load() has vetted that very copy (every member, every FMU inside) and checked the rest
+        original, path = path, Path(tmp) / path.name
+        shutil.copyfile(original, path)
+        (Path(tmp) / "checked").mkdir()
+        info = load(path, Path(tmp) / "checked")
         h, t_end, N = check_timing(info, step, stop)
         h_ns = to_ns(h, "step size")
         if abs(info.start_time) > 0:
-            raise SSPError(f"{path.name}: libcosim runs start at t = 0 here (startTime {info.start_time!r})")
+            raise SSPError(f"{original.name}: libcosim runs start at t = 0 here (startTime {info.start_time!r})")
         variables = [(c.name, v.name, v.valueReference)
                      for c in info.components for v in c.model_description.modelVariables
                      if v.causality in ("output", "input")]
@@ -77,8 +85,12 @@ def simulate_libcosim(path, step=None, stop=None, progress=False, timeout: float
         spec_file.write_text(json.dumps(spec))
         env = {k: v for k, v in os.environ.items() if k != "PYTHONFAULTHANDLER"}
         env["TMPDIR"] = tmp      # libcosim unpacks the archive under TMPDIR and leaves it: clean it with ours
-        r = subprocess.run([sys.executable, "-m", "rnsfmu.ssp.cosim", str(spec_file)], capture_output=True,
-                           text=True, timeout=timeout, env=env)
+        try:
+            r = subprocess.run([sys.executable, "-m", "rnsfmu.ssp.cosim", str(spec_file)], capture_output=True,
+                               text=True, timeout=timeout, env=env)
+        except subprocess.TimeoutExpired:
+            raise SSPRunError(f"libcosim run of {original.name} did not finish within {timeout:g} s; stopped",
+                              None) from None
         if r.returncode != 0 or not Path(spec["out"]).is_file():
             msg = [ln for ln in (r.stdout + r.stderr).strip().splitlines() if ln.strip()]
             text = "\n".join(msg)
@@ -90,7 +102,7 @@ def simulate_libcosim(path, step=None, stop=None, progress=False, timeout: float
                 comp = owners[0] if len(owners) == 1 else None
             how = (f"aborted by signal {-r.returncode} (an FMU error during libcosim's initialisation terminates "
                    f"the process)" if r.returncode < 0 else f"failed (exit code {r.returncode})")
-            raise SSPRunError(f"libcosim run of {path.name} {how}; component {comp!r}:\n  " + "\n  ".join(msg[-8:]),
+            raise SSPRunError(f"libcosim run of {original.name} {how}; component {comp!r}:\n  " + "\n  ".join(msg[-8:]),
                               comp)
         res = np.load(spec["out"])
         samples, wall = res["samples"], float(res["wall"])       # (steps + 1, variables)

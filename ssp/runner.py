@@ -43,12 +43,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import sspxml
+from . import archive, sspxml
 from .sspxml import NS, SSD_NAME, SSPError, where
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
 STATUS = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
 REL_TOL = 1e-9
+MAX_STEPS = 2_000_000       # communication steps of one run (one recorded row each)
 
 
 class SSPRunError(RuntimeError):
@@ -76,6 +77,7 @@ class ComponentInfo:
     variables: dict
     parameters: list[Binding] = field(default_factory=list)
     line: int = 0
+    unzipdir: Path | None = None    # where load() extracted the FMU
 
 
 @dataclass
@@ -109,10 +111,11 @@ class RawResult:
 
 def _read_member(z: zipfile.ZipFile, name: str, path: Path, referrer: str) -> bytes:
     try:
-        return z.read(name)
+        info = z.getinfo(name)
     except KeyError:
         raise SSPError(f"{path}: {referrer} refers to {name!r}, which is not in the archive "
-                       f"(members: {', '.join(z.namelist())})") from None
+                       f"(members: {', '.join(z.namelist()[:20])})") from None
+    return archive.read(z, info, path.name)
 
 
 def _typed_value(typ: str, text: str):
@@ -132,9 +135,27 @@ def _parameter_set(data: bytes, name: str) -> list[tuple[str, str, object, str |
         for typ in ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary"):
             te = p.find(f"ssv:{typ}", NS)
             if te is not None:
-                out.append((p.get("name"), typ, _typed_value(typ, te.get("value")), te.get("unit"), p.sourceline))
+                try:
+                    value = _typed_value(typ, te.get("value"))
+                except (TypeError, ValueError):
+                    raise SSPError(f"{where(name, p)}: {typ} value {te.get('value')!r} is not valid") from None
+                out.append((p.get("name"), typ, value, te.get("unit"), p.sourceline))
                 break
     return out
+
+
+def _check_range(v, value, what: str) -> None:
+    """The bound value within the FMU variable's declared min/max (what the FMU enforces too)."""
+    if v.type not in ("Real", "Integer"):
+        return
+    x = float(value)
+    if not math.isfinite(x):
+        raise SSPError(f"{what} = {value!r} is not finite")
+    lo = float(v.min) if v.min is not None else -math.inf
+    hi = float(v.max) if v.max is not None else math.inf
+    if not lo <= x <= hi:
+        raise SSPError(f"{what} = {value!r} is outside the range [{v.min if v.min is not None else '-inf'}, "
+                       f"{v.max if v.max is not None else 'inf'}] the FMU declares")
 
 
 def _units_equal(u1, u2, defs: dict) -> bool:
@@ -174,12 +195,14 @@ def load(path, extract_dir) -> SystemInfo:
         raise SSPError(f"{path}: no such file")
     try:
         z = zipfile.ZipFile(path)
-    except zipfile.BadZipFile:
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError):
         raise SSPError(f"{path}: not a zip archive (an .ssp is a zip with {SSD_NAME} at its root)") from None
     with z:
-        ssd_data = _read_member(z, SSD_NAME, path, "the SSP standard")
-        tree = sspxml.parse(ssd_data, f"{path.name}/{SSD_NAME}", "ssd")
+        archive.vet(z, path.name)                     # nothing is read or written before every member passed
         fname = f"{path.name}/{SSD_NAME}"
+        ssd_data = _read_member(z, SSD_NAME, path, "the SSP standard")
+        archive.no_doctype(ssd_data, fname)
+        tree = sspxml.parse(ssd_data, fname, "ssd")
         root = tree.getroot()
         if root.find("ssd:System/ssd:Elements/ssd:System", NS) is not None:
             raise SSPError(f"{where(fname, root.find('ssd:System/ssd:Elements/ssd:System', NS))}: nested systems "
@@ -194,32 +217,39 @@ def load(path, extract_dir) -> SystemInfo:
                 raise SSPError(f"{where(fname, pb)}: ParameterBinding prefix is not supported")
             if pb.find("ssd:ParameterMapping", NS) is not None:
                 raise SSPError(f"{where(fname, pb)}: ParameterMapping is not supported")
-            ssvs[src] = _parameter_set(_read_member(z, src, path, where(fname, pb)), f"{path.name}/{src}")
+            ssv_data = _read_member(z, src, path, where(fname, pb))
+            archive.no_doctype(ssv_data, f"{path.name}/{src}")
+            ssvs[src] = _parameter_set(ssv_data, f"{path.name}/{src}")
         ssd = read_ssd(str(path), validate=False)
         units = sspxml.unit_definitions(tree)
         ctypes_ = sspxml.connector_types(tree)
         start, stop, step = sspxml.default_experiment(tree, fname)
-        comp_el = {c.get("name"): c for c in root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS)}
+        comp_el = {}
+        for c in root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
+            archive.check_component_name(c.get("name"), where(fname, c))
+            if c.get("name") in comp_el:
+                raise SSPError(f"{where(fname, c)}: duplicate component name")
+            comp_el[c.get("name")] = c
         extract_dir = Path(extract_dir)
         comps: list[ComponentInfo] = []
-        for comp in ssd.system.elements:
+        for i, comp in enumerate(ssd.system.elements):
             el = comp_el[comp.name]
-            if comp.name in {c.name for c in comps}:
-                raise SSPError(f"{where(fname, el)}: duplicate component name")
             impl = el.get("implementation", "any")
             if impl == "ModelExchange":
                 raise SSPError(f"{where(fname, el)}: implementation ModelExchange is not supported")
             data = _read_member(z, comp.source, path, where(fname, el))
-            fmu_file = extract_dir / f"{comp.name}.fmu"
-            fmu_file.write_bytes(data)
+            label = f"{path.name}/{comp.source}"
+            with archive.vet_fmu(data, label) as fz:
+                # the folder is named by the component's position, never by a name from the archive
+                unzipdir = archive.extract(fz, extract_dir / f"component{i}", label)
             try:
-                md = read_model_description(str(fmu_file), validate=False)
+                md = read_model_description(str(unzipdir), validate=False)
             except Exception as e:  # noqa: BLE001
                 raise SSPError(f"{where(fname, el)}: {comp.source} is not a readable FMU: {e}") from None
             if md.fmiVersion != "2.0" or md.coSimulation is None:
                 raise SSPError(f"{where(fname, el)}: {comp.source} is not an FMI 2.0 co-simulation FMU")
             variables = {v.name: v for v in md.modelVariables}
-            info = ComponentInfo(comp.name, comp.source, md, variables, line=el.sourceline)
+            info = ComponentInfo(comp.name, comp.source, md, variables, line=el.sourceline, unzipdir=unzipdir)
             for con in comp.connectors:
                 typ, unit, line = ctypes_[(comp.name, con.name)]
                 loc = f"{fname}: <Connector name={con.name!r}> of component {comp.name!r} (line {line})"
@@ -247,6 +277,7 @@ def load(path, extract_dir) -> SystemInfo:
                         raise SSPError(f"{origin}: type {typ} but {comp.name}.{pname} is {v.type}")
                     if typ == "Real" and unit is not None and not _units_equal(unit, v.unit, units):
                         raise SSPError(f"{origin}: unit {unit!r} but {comp.name}.{pname} has unit {v.unit!r}")
+                    _check_range(v, value, f"{origin}: {comp.name}.{pname}")
                     info.parameters.append(Binding(pname, typ, value, unit, origin))
             comps.append(info)
     by_name = {c.name: c for c in comps}
@@ -326,6 +357,9 @@ def check_timing(info: SystemInfo, step, stop) -> tuple[float, float, int]:
     span = t_end - info.start_time
     if not (math.isfinite(span) and span > 0):
         raise SSPError(f"stop time {t_end!r} s must be after the start time {info.start_time!r} s")
+    if span / h > MAX_STEPS:
+        raise SSPError(f"{src}: {span:g} s at steps of {h:g} s is {span / h:.3g} communication steps, more than "
+                       f"the {MAX_STEPS:,} a run may have (one result row each)")
     n = round(span / h)
     if n < 1 or abs(n * h - span) > REL_TOL * span:
         raise SSPError(f"step size {h!r} s does not divide the simulated span {span!r} s "
@@ -380,13 +414,32 @@ class _Slave:
             self.fail(what, getattr(e, "status", 3))
 
 
+class _Rows:
+    """Recorded rows in blocks of ``BLOCK``: memory follows the run, not its announced length."""
+    BLOCK = 4096
+
+    def __init__(self, width: int):
+        self.width, self.blocks, self.n = width, [], 0
+
+    def append(self, row: np.ndarray) -> None:
+        i = self.n % self.BLOCK
+        if i == 0:
+            self.blocks.append(np.empty((self.BLOCK, self.width)))
+        self.blocks[-1][i] = row
+        self.n += 1
+
+    def array(self) -> np.ndarray:
+        if not self.blocks:
+            return np.empty((0, self.width))
+        return np.concatenate(self.blocks)[:self.n]
+
+
 def _ptr(arr: np.ndarray, offset: int = 0):
     return ctypes.cast(arr.ctypes.data + 8 * offset, ctypes.POINTER(ctypes.c_double))
 
 
 def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=False, label=None) -> RawResult:
     """Run the archive ``path``; see the module docstring. Returns every signal by 'component.variable'."""
-    from fmpy import extract
     from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
         fmi2CallbackFreeMemoryTYPE
     from fmpy import calloc, free
@@ -411,7 +464,7 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=Fals
             pass
         by_name = {}
         for c in info.components:
-            s = _Slave(c, extract(str(tmp / f"{c.name}.fmu"), str(tmp / c.name)), log, callbacks)
+            s = _Slave(c, str(c.unzipdir), log, callbacks)
             slaves.append(s)
             by_name[c.name] = s
         parameters = _instantiate(slaves, t0, t_end)
@@ -438,7 +491,7 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=Fals
         order = [by_name[n] for n in info.order]
         columns = [f"{s.name}.{v.name}" for s in slaves for v in s.outputs]
         columns += [f"{s.name}.{v.name}" for s in slaves for v in s.inputs]
-        rec = np.full((N + 1, len(YU)), np.nan)
+        rec = _Rows(len(YU))                     # grows with the run: nothing allocated up front
 
         def get(s):
             return (s._get, s.fmu.component, s.vr_out, s.n_out, s.pY, None, None, s, "fmi2GetReal (outputs)")
@@ -459,7 +512,8 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=Fals
 
         def fail(s, what, st, t, k):
             from types import SimpleNamespace
-            part = SimpleNamespace(time=t0 + h * np.arange(k), columns=columns, data=rec[:k].copy(),
+            data = rec.array()[:k]
+            part = SimpleNamespace(time=t0 + h * np.arange(len(data)), columns=columns, data=data,
                                    parameters=parameters)
             s.fail(what, st, t, k, part)
 
@@ -482,7 +536,7 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=Fals
                     st = fn(c, vr, n, p)
                     if st > 1:
                         fail(s, what, st, t, k)
-                rec[k] = YU
+                rec.append(YU)
                 if k == N:
                     break
                 for fn, c, s in steps:
@@ -495,7 +549,7 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=Fals
         wall = _time.perf_counter() - t_wall
         for s in slaves:
             s.call("fmi2Terminate", s.fmu.terminate)
-        return RawResult(t0 + h * np.arange(N + 1), columns, rec, parameters, algorithm, wall)
+        return RawResult(t0 + h * np.arange(N + 1), columns, rec.array(), parameters, algorithm, wall)
     finally:
         for s in slaves:
             try:

@@ -248,13 +248,18 @@ def default_experiment(tree: etree._ElementTree, filename: str = SSD_NAME) -> tu
     de = tree.getroot().find("ssd:DefaultExperiment", NS)
     if de is None:
         return 0.0, None, None
-    start = float(de.get("startTime", 0.0))
-    stop = float(de.get("stopTime")) if de.get("stopTime") is not None else None
+    try:
+        start = float(de.get("startTime", 0.0))
+        stop = float(de.get("stopTime")) if de.get("stopTime") is not None else None
+    except ValueError:
+        raise SSPError(f"{where(filename, de)}: startTime/stopTime are not numbers") from None
     step = None
     for ann in de.findall("ssd:Annotations/ssc:Annotation", NS):
         if ann.get("type") != OSP_ANNOTATION:
             continue
         for alg in ann.findall("osp:Algorithm/*", NS):
+            if not isinstance(alg.tag, str):        # a comment or processing instruction
+                continue
             if alg.tag != _q("osp", "FixedStepAlgorithm"):
                 raise SSPError(f"{where(filename, alg)}: unknown OSP algorithm (only osp:FixedStepAlgorithm)")
             try:

@@ -172,6 +172,8 @@ def table(raw, arm: str = "paper3r"):
             data[:, j] = raw.time
         elif c in source:
             data[:, j] = col(source[c])
+    if len(raw.time) == 0:                   # a run that failed before its first row
+        return Table(columns, data)
     th = np.stack([col(f"plant.theta[{k}]") for k in range(1, n + 1)])
     thd = np.stack([col(f"plant.theta_dot[{k}]") for k in range(1, n + 1)])
     pp = raw.parameters["plant"]

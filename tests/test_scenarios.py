@@ -91,11 +91,11 @@ def test_parse_assignment():
     ({"name": "study1-rns", "sampling_period": 0.0}, r"sampling_period must be > 0"),
     ({"name": "study1-rns", "sampling_period": -1e-3}, r"sampling_period must be > 0"),
     ({"name": "study1-rns", "substep": 3e-4}, r"does not divide the sampling period"),
-    ({"name": "study1-rns", "substep": 0.0}, r"substep must be > 0"),
+    ({"name": "study1-rns", "substep": 0.0}, r"substep = 0.0 s is outside its valid range"),
     ({"name": "study1-rns", "stop_time": 6.0005}, r"not a multiple of the sampling period"),
     ({"name": "study1-rns", "controller": "pid"}, r"unknown controller 'pid'; valid: rns, os"),
     ({"name": "study1-rns", "theta_dot0": "spin"}, r"unknown rule 'spin'"),
-    ({"name": "study1-rns", "durations": [3.0, 0.0]}, r"duration2 must be > 0"),
+    ({"name": "study1-rns", "durations": [3.0, 0.0]}, r"traj.duration2 = 0.0 s is outside"),
     ({"name": "study1-rns", "kp": "fast"}, r"expected a number"),
 ])
 def test_clear_errors(kwargs, pattern):
@@ -147,7 +147,7 @@ def test_cli_bad_set(capsys, tmp_path):
 
 def test_cli_unstable_run_writes_partial_csv(capsys, tmp_path):
     rc = cli.main(["run", "study1-rns", "--engine", "reference", "--out", str(tmp_path), "--no-progress",
-                   "--set", "theta_dot0=0,0,0", "--set", "kd=-2000", "--set", "stop_time=1"])
+                   "--set", "theta_dot0=0,0,0", "--set", "kd=5000", "--set", "stop_time=1"])
     assert rc == 1
     err = capsys.readouterr().err
     assert "unstable run at t =" in err
@@ -160,7 +160,7 @@ def test_cli_fmu_error_names_component_and_time(capsys, tmp_path, fmus):
     """Through the FMUs (default engine fmpy) the same divergence ends in the plant's fmi2Error: the message
     names the component and the time, the rows before it are written, no metrics."""
     rc = cli.main(["run", "study1-rns", "--out", str(tmp_path), "--no-progress",
-                   "--set", "theta_dot0=0,0,0", "--set", "kd=-2000", "--set", "stop_time=1"])
+                   "--set", "theta_dot0=0,0,0", "--set", "kd=5000", "--set", "stop_time=1"])
     assert rc == 1
     err = capsys.readouterr().err
     assert "component 'plant'" in err and "fmi2Error at t = " in err

@@ -271,11 +271,13 @@ def test_fmu_error_during_the_run_names_component_and_time(fmu_dir, tmp_path):
     assert e.partial is not None and len(e.partial.time) == e.step
 
 
-def test_nan_parameter_is_refused_at_setup(base, tmp_path):
+def test_nan_parameter_is_refused_before_the_run(base, tmp_path):
+    """The archive check refuses a NaN binding before any FMU is instantiated (the FMU refuses it too:
+    test_fmu_wrapper.py::test_bad_arguments)."""
     bad = _rewrite(base, tmp_path / "bad.ssp", "resources/controller.ssv", lambda s: re.sub(
         r'(<ssv:Parameter name="kp">\s*<ssv:Real value=")[^"]*', r"\1NaN", s))
-    with pytest.raises(SSPRunError, match=r"component 'controller' .*setting parameter kp = nan .*controller.ssv"
-                                          r".*returned fmi2Error"):
+    with pytest.raises(SSPError, match=r"controller.ssv: <Parameter name='kp'> \(line \d+\): controller.kp = nan "
+                                       r"is not finite"):
         run_ssp(bad)
 
 
