@@ -78,6 +78,7 @@ import numpy as np
 
 from ..plant import ArmModel, SpatialRNSModel, panda
 from ..plant.description import DescriptionError
+from ..plant.recursive import RecursiveArm, force_to_parent, rns_terms
 from ..plant.parameters import Parameter, override
 
 KINDS = ("rns", "os")
@@ -85,6 +86,7 @@ FB_MODES = {"consistent": 0, "delayed": 1, "zero": 2}
 INPUTS = ["theta", "theta_dot", "w_meas", "V_dot_ref", "w_ref", "base_wrench", "c", "p"]
 OUTPUTS = ["tau", "cond_mobility", "kinetic_energy", "F_B"]
 JACOBI_SWEEPS = 8
+LAW_SWEEPS = 5          # the laws' cond_mobility: converged to round-off after 5 round-robin sweeps on the Panda
 
 
 def spatial_controller_parameters() -> list[Parameter]:
@@ -187,6 +189,43 @@ def qr_solve(A, B):
     return _back_substitute(R, Q.T @ B)
 
 
+def cholesky(A):
+    """The lower-triangular L of A = L L^T (symmetric positive definite A; unrolled)."""
+    n = A.shape[0]
+    L = [[0] * n for _ in range(n)]
+    for j in range(n):
+        L[j][j] = ca.sqrt(A[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
+        inv = 1 / L[j][j]
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv
+    return ca.vertcat(*[ca.horzcat(*row) for row in L])
+
+
+def tri_solve(L, B, transpose=False):
+    """L^-1 B (forward substitution) or, with ``transpose``, L^-T B, for a lower-triangular L."""
+    n = L.shape[0]
+    cols = []
+    for c in range(B.shape[1]):
+        x = [0] * n
+        for i in (reversed(range(n)) if transpose else range(n)):
+            if transpose:
+                x[i] = (B[i, c] - sum(L[k, i] * x[k] for k in range(i + 1, n))) / L[i, i]
+            else:
+                x[i] = (B[i, c] - sum(L[i, k] * x[k] for k in range(i))) / L[i, i]
+        cols.append(ca.vertcat(*x))
+    return ca.horzcat(*cols)
+
+
+def _gram(Y):
+    """Y^T Y, symmetric by construction (the upper triangle computed)."""
+    m = Y.shape[1]
+    G = [[0] * m for _ in range(m)]
+    for i in range(m):
+        for j in range(i, m):
+            G[i][j] = G[j][i] = ca.dot(Y[:, i], Y[:, j])
+    return ca.vertcat(*[ca.horzcat(*row) for row in G])
+
+
 def pinv_wide(A):
     """(A^+, Q): the pseudoinverse A^T (A A^T)^-1 of a wide full-row-rank A via A^T = Q R, A^+ = Q R^-T,
     and Q, whose columns span the row space of A (I - A^+ A = I - Q Q^T)."""
@@ -196,8 +235,59 @@ def pinv_wide(A):
 
 # --------------------------------------------------------------------------- eigenvalues
 
+def _round_robin(n):
+    """A parallel (round-robin) ordering of the n (n - 1) / 2 pairs: n - 1 rounds of disjoint pairs (n even;
+    odd n gets a dummy). Rotations within a round are independent, which shortens the generated code's
+    dependency chains; it converges like the cyclic ordering (tested)."""
+    m = n + (n % 2)
+    players, out = list(range(m)), []
+    for _ in range(m - 1):
+        out += [tuple(sorted((players[i], players[m - 1 - i]))) for i in range(m // 2)]
+        players = [players[0], players[-1]] + players[1:-1]
+    return [(p, q) for p, q in out if q < n]
+
+
 def sym_eig_jacobi(A, sweeps: int = JACOBI_SWEEPS):
-    """Eigenvalues (unordered) of a symmetric matrix by ``sweeps`` unrolled cyclic Jacobi sweeps (SX-safe)."""
+    """Eigenvalues (unordered) of a symmetric matrix by ``sweeps`` unrolled Jacobi sweeps (SX-safe).
+
+    Each rotation zeroes a_pq with t = tan(phi) = 2 a_pq sgn(d) / (|d| + sqrt(d^2 + 4 a_pq^2)), d = a_qq - a_pp
+    (the smaller root: |phi| <= pi/4), c = 1/sqrt(1 + t^2), s = t c, and updates only the two rows/columns
+    p, q of the symmetric matrix (no trigonometric functions; a_pq = d = 0 gives t = 0). Pairs in the
+    round-robin order of ``_round_robin``.
+    """
+    n = A.shape[0]
+    a = [[A[i, j] for j in range(n)] for i in range(n)]
+    pairs = _round_robin(n)
+    for _ in range(sweeps):
+        for p, q in pairs:
+            apq, d = a[p][q], a[q][q] - a[p][p]
+            den = ca.fmax(ca.fabs(d) + ca.sqrt(d * d + 4 * apq * apq), 1e-300)
+            t = ca.copysign(2, d) * apq / den
+            c = 1 / ca.sqrt(1 + t * t)
+            s = t * c
+            for r in range(n):
+                if r in (p, q):
+                    continue
+                arp, arq = a[r][p], a[r][q]
+                a[r][p] = a[p][r] = c * arp - s * arq
+                a[r][q] = a[q][r] = s * arp + c * arq
+            a[p][p], a[q][q] = a[p][p] - t * apq, a[q][q] + t * apq
+            a[p][q] = a[q][p] = 0
+    return [a[i][i] for i in range(n)]
+
+
+def cond_spd(A, sweeps: int = JACOBI_SWEEPS):
+    """2-norm condition number of a symmetric positive definite matrix (Jacobi eigenvalues)."""
+    lam = sym_eig_jacobi(A, sweeps)
+    hi, lo = lam[0], lam[0]
+    for x in lam[1:]:
+        hi, lo = ca.fmax(hi, x), ca.fmin(lo, x)
+    return hi / lo
+
+
+def _sym_eig_jacobi_trig(A, sweeps: int = JACOBI_SWEEPS):
+    """The first version of ``sym_eig_jacobi`` (cyclic order, atan2/cos/sin per rotation, full row and column
+    updates), kept for the expanded laws so that they stay the original ones."""
     n = A.shape[0]
     a = [[A[i, j] for j in range(n)] for i in range(n)]
     for _ in range(sweeps):
@@ -216,9 +306,9 @@ def sym_eig_jacobi(A, sweeps: int = JACOBI_SWEEPS):
     return [a[i][i] for i in range(n)]
 
 
-def cond_spd(A, sweeps: int = JACOBI_SWEEPS):
+def _cond_spd_trig(A, sweeps: int = JACOBI_SWEEPS):
     """2-norm condition number of a symmetric positive definite matrix (Jacobi eigenvalues)."""
-    lam = sym_eig_jacobi(A, sweeps)
+    lam = _sym_eig_jacobi_trig(A, sweeps)
     hi, lo = lam[0], lam[0]
     for x in lam[1:]:
         hi, lo = ca.fmax(hi, x), ca.fmin(lo, x)
@@ -233,11 +323,14 @@ def _blkdiag2(R):
 class SpatialController:
     """Builds the casadi Function of one spatial law ('rns' or 'os') for a spatial arm (e.g. the Panda)."""
 
-    def __init__(self, arm: ArmModel, kind: str):
+    def __init__(self, arm: ArmModel, kind: str, expanded: bool = False):
+        """``expanded``: build from the expanded matrices of ArmModel / SpatialRNSModel (the first version, kept
+        for comparison: same outputs, ~4x the generated C) instead of the recursive dynamics (plant/recursive.py)."""
         if kind not in KINDS:
             raise DescriptionError(f"unknown controller kind {kind!r}; expected one of {KINDS}")
-        self.arm, self.kind = arm, kind
+        self.arm, self.kind, self.expanded = arm, kind, expanded
         self.rns = SpatialRNSModel(arm)
+        self.rec = RecursiveArm(arm.desc)
         self.params = spatial_controller_parameters()
         self.names = [p.name for p in self.params]
         self.index = {n: i for i, n in enumerate(self.names)}
@@ -256,16 +349,112 @@ class SpatialController:
         args = self.symbols()
         th, thd, w_meas, V_dot_ref, w_ref, base_wrench, c, p = args
         cp = {name: c[i] for i, name in enumerate(self.names)}
+        suffix = "_expanded" if self.expanded else ""
         if self.kind == "os":
-            tau, cond, ke, F_B = self._os(th, thd, w_ref, V_dot_ref, cp, p)
+            law = self._os_expanded if self.expanded else self._os
+            tau, cond, ke, F_B = law(th, thd, w_ref, V_dot_ref, cp, p)
         else:
-            tau, cond, ke, F_B = self._rns(th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p)
+            law = self._rns_expanded if self.expanded else self._rns
+            tau, cond, ke, F_B = law(th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p)
         # cse: the model's expressions share many identical sub-graphs; merging them is exact
-        return ca.Function(f"{self.kind}_spatial_controller", args, [tau, cond, ke, F_B], INPUTS, OUTPUTS,
+        return ca.Function(f"{self.kind}_spatial_controller{suffix}", args, [tau, cond, ke, F_B], INPUTS, OUTPUTS,
                            {"cse": True})
 
-    # ----------------------------------------------------------------- OS-C
+    # ----------------------------------------------------------------- OS-C (recursive dynamics)
     def _os(self, th, thd, w_ref, V_dot_ref, cp, p):
+        """(5)-(6) rearranged without explicit inverses (L L^T = M, Y = L^-1 J^T, J M^-1 J^T = Y^T Y):
+        tau = J^T (M_e (V_dot_ref + J M^-1 (c + g) - J6dot qd + k J qd) - w_ref) - k M qd, since
+        (I - J^T J_M#^T)(-M k qd) = -k M qd + k J^T M_e J qd."""
+        rec, n = self.rec, self.arm.n
+        par = rec.unpack(p)
+        pose = rec.pose(th, par)
+        b, _, V, A = rec.rnea_pass(th, thd, None, par, pose)            # c + g
+        M = rec.crba(th, par, pose)[0]
+        Rn = pose.R[-1]
+        Jdqd = rec.ee_bias(pose, par, [V[-1]], [(A[-1][0] + Rn.T @ par["gravity"], A[-1][1])])[0]
+        J = rec.jacobian(pose)
+        L = cholesky(M)
+        Y = tri_solve(L, J.T)
+        mobility = _gram(Y)
+        k = cp["k_null"]
+        Mqd = M @ thd
+        z = V_dot_ref + Y.T @ tri_solve(L, b) - Jdqd + k * (J @ thd)
+        F = chol_solve(mobility, z) - w_ref
+        tau = J.T @ F - k * Mqd
+        return tau, cond_spd(mobility, LAW_SWEEPS), 0.5 * ca.dot(thd, Mqd), ca.SX.zeros(6)
+
+    # ----------------------------------------------------------------- RNS-C (recursive dynamics)
+    def _rns(self, th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p):
+        """The law of ``_rns_expanded`` with the terms of plant.recursive.rns_terms and the same algebra,
+        rearranged to act on vectors: G x for x = (J G)^-1 r is B (J B)^-1 r with G = B C (C invertible:
+        B = Q for M_Al^+ = Q R^-T, B = M_l^-1 M_Al^T for (24)); tau0 + Gamma F = M_Al^T V + M_l (G (r0 + T F)
+        + theta_dd_n) + c_l + g_l - J_B^T F; K = T F_crba (m0-free); M^-1 through L L^T = M."""
+        rec, n = self.rec, self.arm.n
+        lay = self.arm.layout.index
+        m0 = p[lay["base.mass"]] * (1 - cp["tilde_without_base"])
+        t = rns_terms(rec, th, thd, p, base_mass=m0)
+        M_A, M_Al, M_l, J, M, b_N, K = t["M_A"], t["M_Al"], t["M_l"], t["J"], t["M_N"], t["b_N"], t["K"]
+        R, p_ee = t["R_ee"], t["p_ee"]
+        V_A = t["V_A"]
+        RT = R.T
+
+        def to_A(w):                                          # R6^T w
+            return ca.vertcat(RT @ w[0:3], RT @ w[3:6])
+
+        V_A_dot_ref = to_A(V_dot_ref) - ca.vertcat(ca.cross(V_A[3:6], V_A[0:3]), ca.SX.zeros(3))
+        F_A_ref, F_A_meas = to_A(w_ref), to_A(w_meas)
+        dyn = cp["dyn_consistent"] > 0.5
+
+        Q, Rq = householder_qr(M_Al.T)                        # M_Al^+ = Q Rq^-T, I - M_Al^+ M_Al = I - Q Q^T
+        Y = chol_solve(M_l, M_Al.T)                           # M_l^-1 M_Al^T; (24) = Y W^-1, W = M_Al Y
+        W = M_Al @ Y
+        W = 0.5 * (W + W.T)
+
+        def G_apply(v):                                       # G v
+            return ca.if_else(dyn, Y @ chol_solve(W, v), Q @ _back_substitute(Rq, v, transpose=True))
+
+        def P_pinv(v):
+            return v - Q @ (Q.T @ v)
+
+        def P_null(v):
+            return ca.if_else(dyn, v - Y @ chol_solve(W, M_Al @ v), P_pinv(v))
+
+        dM_Al = ca.jtimes(M_Al, th, thd)
+        thdd_RL = P_pinv(dM_Al.T @ _back_substitute(Rq, Q.T @ thd))         # (M_Al^+)^T thd = Rq^-1 Q^T thd
+        thdd_n = P_null(-cp["k_null"] * thd) + cp["k_rl"] * thdd_RL            # (23) + (21)
+
+        # delayed / zero F_B: (33) as written
+        g = t["par"]["gravity"]
+        c0 = t["par"]["base_com"]
+        F_del = base_wrench - ca.vertcat(m0 * g, ca.cross(c0, m0 * g))         # minus B's weight
+        mode = cp["fb_mode"]
+        F_given = ca.if_else(mode < 1.5, F_del, ca.SX.zeros(6))
+        TF = ca.vertcat(RT @ F_given[0:3], RT @ (F_given[3:6] - ca.cross(p_ee, F_given[0:3])))   # T F_given
+        r0 = F_A_ref - M_A @ V_A_dot_ref - t["CG_A"]
+        S = -t["J_B"]
+        tau_given = (M_Al.T @ V_A_dot_ref + M_l @ (G_apply(r0 + TF) + thdd_n) + t["cg_l"] + S.T @ F_given)
+
+        # consistent F_B (docstring of the module)
+        dF = F_A_meas - F_A_ref
+        L = cholesky(M)
+        YJ, YK = tri_solve(L, J.T), tri_solve(L, K.T)
+        D = M_A - _gram(YK)
+        yJ = YJ @ dF
+        d = chol_solve(0.5 * (D + D.T), dF - YK.T @ yJ)
+        e = tri_solve(L, yJ - YK @ d, transpose=True)
+        B = ca.if_else(dyn, Y, Q)
+        x = qr_solve(J @ B, V_A_dot_ref - t["Jdot_qd"] - J @ thdd_n + d)
+        thdd_d = thdd_n + B @ x
+        FA = M_A @ V_A_dot_ref + M_Al @ thdd_d + t["CG_A"] - F_A_ref
+        F_cons = ca.vertcat(*force_to_parent(R, p_ee, (FA[0:3], FA[3:6])))      # T^-1 FA
+        tau_cons = M @ (thdd_d + e) + b_N - J.T @ F_A_meas
+        F_B = ca.if_else(mode < 0.5, F_cons, F_given)
+        tau = ca.if_else(mode < 0.5, tau_cons, tau_given)
+        cond = cond_spd(_gram(YJ), LAW_SWEEPS)                # J M^-1 J^T in frame A
+        return tau, cond, 0.5 * ca.dot(thd, M @ thd), F_B
+
+    # ----------------------------------------------------------------- OS-C (expanded, for comparison)
+    def _os_expanded(self, th, thd, w_ref, V_dot_ref, cp, p):
         arm, n = self.arm, self.arm.n
         kin = arm.kinematics(th, p)
         J = kin.J6
@@ -281,10 +470,10 @@ class SpatialController:
         F_ref = M_e @ V_dot_ref + C_e + G_e - w_ref
         J_M = Minv_JT @ M_e                                   # inertia-weighted inverse J_M#
         tau = J.T @ F_ref + (ca.DM.eye(n) - J.T @ J_M.T) @ (-M @ (cp["k_null"] * thd))
-        return tau, cond_spd(mobility), 0.5 * ca.dot(thd, M @ thd), ca.SX.zeros(6)
+        return tau, _cond_spd_trig(mobility), 0.5 * ca.dot(thd, M @ thd), ca.SX.zeros(6)
 
-    # ----------------------------------------------------------------- RNS-C
-    def _rns(self, th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p):
+    # ----------------------------------------------------------------- RNS-C (expanded, for comparison)
+    def _rns_expanded(self, th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p):
         arm, n = self.arm, self.arm.n
         lay = arm.layout.index
         # the tilde matrices with the base (default) or, as an option, without its mass (m0 = 0; I0 is kept:
@@ -340,13 +529,14 @@ class SpatialController:
         tau_cons = M @ (thdd_d + e) + b_N - J.T @ F_A_meas
         F_B = ca.if_else(mode < 0.5, F_cons, F_given)
         tau = ca.if_else(mode < 0.5, tau_cons, tau_given)
-        cond = cond_spd(J @ Minv_JT)                          # frame A: same eigenvalues as the world's
+        cond = _cond_spd_trig(J @ Minv_JT)                          # frame A: same eigenvalues as the world's
         return tau, cond, 0.5 * ca.dot(thd, M @ thd), F_B
 
 
-def build_spatial_controller(arm: ArmModel, kind: str) -> ca.Function:
-    """The casadi Function of law ``kind`` ('rns' or 'os') for the spatial arm ``arm``."""
-    return SpatialController(arm, kind).function()
+def build_spatial_controller(arm: ArmModel, kind: str, expanded: bool = False) -> ca.Function:
+    """The casadi Function of law ``kind`` ('rns' or 'os') for the spatial arm ``arm`` (``expanded``: the first,
+    expanded-matrix version, for comparison)."""
+    return SpatialController(arm, kind, expanded).function()
 
 
 _PANDA: dict = {}

@@ -1,0 +1,161 @@
+"""The recursive dynamics (plant/recursive.py) and the spatial laws built on them equal the expanded versions.
+
+* ``RecursiveArm.functions()`` vs ``ArmModel.functions()`` (M, c, g, ee, J6, J6dot_qd, fd (ABA and CRBA +
+  LDL^T), rnea, energy) on random states, the paper arm and the Panda;
+* ``rns_terms`` vs ``SpatialRNSModel.terms`` (B at rest) on the Panda;
+* the Panda laws (``SpatialController``, recursive) vs the first, expanded versions (``expanded=True``), every
+  option, random states, measured wrench != reference in half of them;
+* the plant step (plane contact, RK4) vs the same step on ArmModel's forward dynamics;
+* the generated code is smaller (instruction counts).
+
+Errors are norm-wise relative: max|new - old| / max|old|; the bound is 1e-9 everywhere.
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from helpers import rel
+
+from rnsfmu.controller.spatial import SpatialController, _panda_arm, spatial_controller_vector, sym_eig_jacobi
+from rnsfmu.plant import ArmModel, SpatialRNSModel, panda, paper_arm
+from rnsfmu.plant.recursive import (PLANE_PARAMETERS, RecursiveArm, plant_ode_function, plant_step_function,
+                                    rns_terms)
+
+TOL = 1e-9
+N_STATES = 30
+
+
+@pytest.fixture(scope="module", params=["paper", "panda"])
+def arms(request):
+    desc = paper_arm(gravity=9.81) if request.param == "paper" else panda()
+    return request.param, ArmModel(desc), RecursiveArm(desc)
+
+
+def test_functions_equal_armmodel(arms, record):
+    name, old_arm, new_arm = arms
+    old, new = old_arm.functions(), new_arm.functions()
+    p, n = old_arm.layout.values, old_arm.n
+    rng = np.random.default_rng(0)
+    worst = {}
+    for i in range(N_STATES):
+        q, qd, qdd = rng.uniform(-np.pi, np.pi, n), rng.uniform(-2, 2, n), rng.uniform(-5, 5, n)
+        tau, w = rng.uniform(-20, 20, n), (rng.uniform(-10, 10, 6) if i % 2 else np.zeros(6))
+        args = {"M": (q, p), "c": (q, qd, p), "g": (q, p), "ee": (q, p), "J6": (q, p), "J6dot_qd": (q, qd, p),
+                "fd": (q, qd, tau, w, p), "rnea": (q, qd, qdd, w, p), "energy": (q, qd, p)}
+        for key, a in args.items():
+            o, m = old[key].call(list(a)), new[key].call(list(a))
+            for j, (x, y) in enumerate(zip(o, m)):
+                k = f"{key}:{old[key].name_out(j)}"
+                worst[k] = max(worst.get(k, 0.0), rel(y.full(), x.full()))
+        k = "fd_crba (CRBA + LDL^T)"
+        worst[k] = max(worst.get(k, 0.0), rel(new["fd_crba"](q, qd, tau, w, p).full(), old["fd"](q, qd, tau, w, p).full()))
+    record(f"recursive vs expanded ArmModel ({name}, {N_STATES} states)", worst)
+    assert max(worst.values()) < TOL, worst
+    if name == "panda":
+        for key in ("M", "fd"):
+            assert new[key].n_instructions() < 0.7 * ca.Function("x", old[key].sx_in(), old[key].call(old[key].sx_in()),
+                                                                  {"cse": True}).n_instructions(), key
+
+
+def test_rns_terms_equal_spatial_rns_model(record):
+    desc = panda()
+    arm, rec = ArmModel(desc), RecursiveArm(desc)
+    rns = SpatialRNSModel(arm)
+    n = arm.n
+    th, thd, p = ca.SX.sym("th", n), ca.SX.sym("thd", n), ca.SX.sym("p", arm.np)
+    t = rns_terms(rec, th, thd, p)
+    t["dM_Al"] = ca.jtimes(t["M_Al"], th, thd)
+    keys = ["M_A", "M_Al", "M_l", "CG_A", "cg_l", "T", "J_B", "J", "Jdot_qd", "T_inv", "R_ee", "p_ee", "M_N",
+            "b_N", "dM_Al", "K"]
+    f = ca.Function("f", [th, thd, p], [t[k] for k in keys])
+    P = arm.layout.values
+    rng = np.random.default_rng(1)
+    worst = dict.fromkeys(keys, 0.0)
+    for _ in range(N_STATES):
+        q, qd = desc.q0 + rng.normal(0, 0.5, n), rng.normal(0, 1.0, n)
+        old = {k: v.full() for k, v in rns.terms(q, qd, P).items()}
+        old["CG_A"], old["cg_l"] = old["C_A"] + old["G_A"], old["c_l"] + old["g_l"]
+        old["K"] = old["M_A"] @ old["J"] + old["M_Al"]          # m0-sized cancellation in the old form
+        new = dict(zip(keys, (x.full() for x in f(q, qd, P))))
+        for k in keys:
+            worst[k] = max(worst[k], rel(new[k], old[k]))
+    record(f"rns_terms vs SpatialRNSModel.terms (Panda, {N_STATES} states)", worst)
+    assert max(v for k, v in worst.items() if k != "K") < TOL, worst
+    assert worst["K"] < 1e-7, worst      # the old K = M_A J + M_Al cancels m0-sized entries
+
+
+GAINS = [{}, {"k_null": 1.0}, {"k_rl": 1.0}, {"dyn_consistent": 1.0}, {"tilde_without_base": 1.0, "k_null": 1.0, "k_rl": 1.0},
+         {"fb_mode": 1.0, "k_null": 0.5, "k_rl": 1.0}, {"fb_mode": 2.0},
+         {"fb_mode": 1.0, "dyn_consistent": 1.0, "k_null": 1.0, "k_rl": 1.0}]
+
+
+@pytest.fixture(scope="module")
+def laws():
+    arm = _panda_arm()
+    return arm, {(k, e): SpatialController(arm, k, expanded=e).function() for k in ("rns", "os") for e in (False, True)}
+
+
+@pytest.mark.parametrize("kind", ["rns", "os"])
+def test_laws_equal_expanded(laws, kind, record):
+    arm, f = laws
+    p = arm.layout.values
+    rnea = arm.functions()["rnea"]
+    rng = np.random.default_rng(11)
+    worst = {}
+    for i in range(N_STATES):
+        th = arm.desc.q0 + rng.normal(0, 0.3, arm.n) if i % 3 else rng.uniform(-2.5, 2.5, arm.n)
+        thd = rng.normal(0, 0.5, arm.n)
+        w_meas = np.r_[rng.normal(0, 10, 3), rng.normal(0, 1, 3)]
+        w_ref = w_meas + (rng.normal(0, 2, 6) if i % 2 else 0.0)
+        V = np.r_[rng.normal(0, 0.5, 3), rng.normal(0, 1, 3)]
+        base = rnea(th, np.zeros(arm.n), np.zeros(arm.n), w_meas, p).__getitem__(1).full().ravel()
+        base = base + rng.normal(0, 5, 6)
+        for g in (GAINS if kind == "rns" else [{}, {"k_null": 1.0}]):
+            a = [th, thd, w_meas, V, w_ref, base, spatial_controller_vector(**g), p]
+            old, new = f[(kind, True)](*a), f[(kind, False)](*a)
+            for j, name in enumerate(["tau", "cond_mobility", "kinetic_energy", "F_B"]):
+                x, y = old[j].full(), new[j].full()
+                if np.abs(x).max() == 0:
+                    assert np.abs(y).max() == 0
+                    continue
+                worst[name] = max(worst.get(name, 0.0), rel(y, x))
+    record(f"{kind.upper()}-C recursive vs expanded ({N_STATES} states, {len(GAINS) if kind == 'rns' else 2} "
+           f"option sets)", worst)
+    assert max(worst.values()) < TOL, worst
+    assert f[(kind, False)].n_instructions() < 0.6 * f[(kind, True)].n_instructions()
+
+
+def test_jacobi_round_robin():
+    A = ca.SX.sym("A", 6, 6)
+    f = ca.Function("eig", [A], [ca.vertcat(*sym_eig_jacobi(A, 6))])
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        lam = np.exp(rng.uniform(0, np.log(1e6), 6))
+        B = Q @ np.diag(lam) @ Q.T
+        assert rel(np.sort(f(0.5 * (B + B.T)).full().ravel()), np.sort(lam)) < 1e-9
+    assert np.allclose(np.sort(f(np.eye(6)).full().ravel()), 1.0)         # a_pq = d = 0: no NaN
+
+
+def test_plant_step_equals_expanded(record):
+    desc = panda()
+    arm, rec = ArmModel(desc), RecursiveArm(desc)
+    p = arm.layout.values
+    env = np.array([v for _, v, *_ in PLANE_PARAMETERS])
+    ee = arm.functions()["ee"]
+    new_ode, old_ode = plant_ode_function(rec), plant_ode_function(arm, "old_ode")
+    new_step, old_step = plant_step_function(rec), plant_step_function(arm, name="old_step")
+    rng = np.random.default_rng(4)
+    worst = {"ode": 0.0, "1 ms step": 0.0}
+    for i in range(10):
+        q = desc.q0 + rng.normal(0, 0.3, desc.n)
+        x = np.r_[q, rng.normal(0, 0.5, desc.n)]
+        tau = rng.normal(0, 5, desc.n)
+        e = env.copy()
+        e[3] = ee(q, p)[0].full()[2, 0] + (0.002 if i % 2 else -0.002)        # in contact / free
+        e[6] = float(i % 4 < 2)
+        worst["ode"] = max(worst["ode"], rel(new_ode(x, tau, p, e).full(), old_ode(x, tau, p, e).full()))
+        worst["1 ms step"] = max(worst["1 ms step"], rel(new_step(x, tau, p, e).full(), old_step(x, tau, p, e).full()))
+    record("Panda plant (plane contact) recursive vs expanded", worst)
+    assert max(worst.values()) < TOL, worst
