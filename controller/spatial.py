@@ -216,6 +216,48 @@ def tri_solve(L, B, transpose=False):
     return ca.horzcat(*cols)
 
 
+def chol_solve_fast(A, B):
+    """``chol_solve`` with the reciprocals of L's diagonal computed once (multiplications in the solves)."""
+    L = cholesky(A)
+    n = A.shape[0]
+    inv = [1 / L[i, i] for i in range(n)]
+    cols = []
+    for c in range(B.shape[1]):
+        y = [0] * n
+        for i in range(n):
+            y[i] = (B[i, c] - sum(L[i, k] * y[k] for k in range(i))) * inv[i]
+        x = [0] * n
+        for i in reversed(range(n)):
+            x[i] = (y[i] - sum(L[k, i] * x[k] for k in range(i + 1, n))) * inv[i]
+        cols.append(ca.vertcat(*x))
+    return ca.horzcat(*cols)
+
+
+def qr_solve_vec(A, b):
+    """x = A^-1 b for a square A by Householder QR, the reflections applied to b (Q not formed)."""
+    n = A.shape[0]
+    a = _entries(A)
+    y = [b[i] for i in range(n)]
+    for k in range(n):
+        x = [a[i][k] for i in range(k, n)]
+        norm = ca.sqrt(sum(xi * xi for xi in x))
+        alpha = -ca.if_else(x[0] >= 0, 1, -1) * norm
+        v = [x[0] - alpha] + x[1:]
+        beta = 2 / ca.fmax(sum(vi * vi for vi in v), 1e-300)
+        for j in range(k + 1, n):
+            f = beta * sum(v[i - k] * a[i][j] for i in range(k, n))
+            for i in range(k, n):
+                a[i][j] = a[i][j] - f * v[i - k]
+        a[k][k] = alpha
+        f = beta * sum(v[i - k] * y[i] for i in range(k, n))
+        for i in range(k, n):
+            y[i] = y[i] - f * v[i - k]
+    xs = [0] * n
+    for i in reversed(range(n)):
+        xs[i] = (y[i] - sum(a[i][k] * xs[k] for k in range(i + 1, n))) / a[i][i]
+    return ca.vertcat(*xs)
+
+
 def _gram(Y):
     """Y^T Y, symmetric by construction (the upper triangle computed)."""
     m = Y.shape[1]
@@ -379,7 +421,7 @@ class SpatialController:
         k = cp["k_null"]
         Mqd = M @ thd
         z = V_dot_ref + Y.T @ tri_solve(L, b) - Jdqd + k * (J @ thd)
-        F = chol_solve(mobility, z) - w_ref
+        F = chol_solve_fast(mobility, z) - w_ref
         tau = J.T @ F - k * Mqd
         return tau, cond_spd(mobility, LAW_SWEEPS), 0.5 * ca.dot(thd, Mqd), ca.SX.zeros(6)
 
@@ -406,18 +448,18 @@ class SpatialController:
         dyn = cp["dyn_consistent"] > 0.5
 
         Q, Rq = householder_qr(M_Al.T)                        # M_Al^+ = Q Rq^-T, I - M_Al^+ M_Al = I - Q Q^T
-        Y = chol_solve(M_l, M_Al.T)                           # M_l^-1 M_Al^T; (24) = Y W^-1, W = M_Al Y
+        Y = chol_solve_fast(M_l, M_Al.T)                           # M_l^-1 M_Al^T; (24) = Y W^-1, W = M_Al Y
         W = M_Al @ Y
         W = 0.5 * (W + W.T)
 
         def G_apply(v):                                       # G v
-            return ca.if_else(dyn, Y @ chol_solve(W, v), Q @ _back_substitute(Rq, v, transpose=True))
+            return ca.if_else(dyn, Y @ chol_solve_fast(W, v), Q @ _back_substitute(Rq, v, transpose=True))
 
         def P_pinv(v):
             return v - Q @ (Q.T @ v)
 
         def P_null(v):
-            return ca.if_else(dyn, v - Y @ chol_solve(W, M_Al @ v), P_pinv(v))
+            return ca.if_else(dyn, v - Y @ chol_solve_fast(W, M_Al @ v), P_pinv(v))
 
         dM_Al = ca.jtimes(M_Al, th, thd)
         thdd_RL = P_pinv(dM_Al.T @ _back_substitute(Rq, Q.T @ thd))         # (M_Al^+)^T thd = Rq^-1 Q^T thd
@@ -440,10 +482,10 @@ class SpatialController:
         YJ, YK = tri_solve(L, J.T), tri_solve(L, K.T)
         D = M_A - _gram(YK)
         yJ = YJ @ dF
-        d = chol_solve(0.5 * (D + D.T), dF - YK.T @ yJ)
+        d = chol_solve_fast(0.5 * (D + D.T), dF - YK.T @ yJ)
         e = tri_solve(L, yJ - YK @ d, transpose=True)
         B = ca.if_else(dyn, Y, Q)
-        x = qr_solve(J @ B, V_A_dot_ref - t["Jdot_qd"] - J @ thdd_n + d)
+        x = qr_solve_vec(J @ B, V_A_dot_ref - t["Jdot_qd"] - J @ thdd_n + d)
         thdd_d = thdd_n + B @ x
         FA = M_A @ V_A_dot_ref + M_Al @ thdd_d + t["CG_A"] - F_A_ref
         F_cons = ca.vertcat(*force_to_parent(R, p_ee, (FA[0:3], FA[3:6])))      # T^-1 FA

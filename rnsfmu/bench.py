@@ -16,9 +16,11 @@ as (max - min) / median of the repeats):
   own simulate_ssp, libcosim (pinned to one core; also with no observer, its own cost alone)
   and the reference simulation, each in a child process (wall time, macro steps per second,
   real-time factor, peak RSS);
-* the Panda (7 joints, 6-D pose task): RNS-C and OS-C of controller/spatial.py, generated C vs
-  CasADi from Python, to show how the cost grows with the number of joints (there is no Panda
-  plant FMU, so no FMU rows).
+* the Panda (7 joints, 6-D pose task): RNS-C and OS-C of controller/spatial.py and a plant step
+  (1 ms = 10 RK4 substeps of the forward dynamics, spring-damper point contact on a plane at the EE,
+  plant/recursive.py): generated C of the recursive version (the targets beside it) and of the first,
+  expanded-matrix version (``C expanded (old)``; the ratio column is old / new), and CasADi from Python
+  (there is no Panda FMU, so no FMU rows).
 """
 from __future__ import annotations
 
@@ -265,17 +267,44 @@ def _plant_rows(fmus, calls, repeats, workdir):
     return rows
 
 
+PANDA_TARGETS = {"Panda RNS-C law": 5.0, "Panda OS-C law": 3.0, "Panda plant step 1 ms": 20.0}   # us, C harness
+
+
 def _panda_rows(calls, repeats, workdir):
-    """The 7-joint Panda laws (6-D pose task; controller/spatial.py): generated C and CasADi from Python."""
-    from .controller.spatial import example_inputs, panda_law_functions
+    """The 7-joint Panda (6-D pose task; controller/spatial.py, plant/recursive.py): the laws and a plant step
+    (1 ms = 10 RK4 substeps of the forward dynamics with a spring-damper point contact on a plane at the EE),
+    generated C of the recursive version and of the first, expanded-matrix version, and CasADi from Python."""
+    from .controller.spatial import SpatialController, _panda_arm, example_inputs, panda_law_functions
+    from .plant.recursive import PLANE_PARAMETERS, RecursiveArm, plant_step_function
     laws, args = panda_law_functions(), example_inputs()
+    arm = _panda_arm()
     rows = {}
     for kind, fn in laws.items():
         t_c, out = c_harness(fn, args, max(calls // 10, 100), repeats, workdir / fn.name())
         ref = np.array(fn(*args)[0]).ravel()
         assert np.allclose(out, ref, rtol=1e-12, atol=1e-12), (kind, out, ref)
+        old = SpatialController(arm, kind, expanded=True).function()
+        t_old, out_old = c_harness(old, args, max(calls // 20, 50), repeats, workdir / old.name())
+        assert np.allclose(out_old, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max()), (kind, out_old, ref)
         rows[f"Panda {kind.upper()}-C law"] = {
-            "C harness": t_c, "CasADi Python": _timeit(lambda fn=fn: fn(*args), max(calls // 50, 50), repeats)}
+            "C harness": t_c, "C expanded (old)": t_old,
+            "CasADi Python": _timeit(lambda fn=fn: fn(*args), max(calls // 50, 50), repeats)}
+    # plant: in contact (2 mm into a horizontal plane under the EE), moving, some torque
+    p = arm.layout.values
+    q = np.asarray(arm.desc.q0, float) + 0.05
+    x = np.r_[q, 0.1 * np.array([1.0, -0.5, 0.3, 0.8, -0.2, 0.4, -0.6])]
+    tau = arm.functions()["g"](q, p).full().ravel()            # holds the arm against gravity
+    env = np.array([v for _, v, *_ in PLANE_PARAMETERS])
+    env[3] = arm.functions()["ee"](q, p)[0].full()[2, 0] + 0.002
+    step, step_old = plant_step_function(RecursiveArm(arm.desc)), plant_step_function(arm, name="panda_plane_step_old")
+    ref = np.array(step(x, tau, p, env)).ravel()
+    t_c, out = c_harness(step, [x, tau, p, env], max(calls // 50, 50), repeats, workdir / "panda_plant")
+    assert np.allclose(out, ref, rtol=1e-12, atol=1e-12)
+    t_old, out_old = c_harness(step_old, [x, tau, p, env], max(calls // 100, 20), repeats, workdir / "panda_plant_old")
+    assert np.allclose(out_old, ref, rtol=1e-9, atol=1e-9)
+    rows["Panda plant step 1 ms"] = {"C harness": t_c, "C expanded (old)": t_old,
+                                     "CasADi Python": _timeit(lambda: step(x, tau, p, env), max(calls // 200, 20),
+                                                              repeats)}
     return rows
 
 
@@ -385,11 +414,18 @@ def print_table(result, out=sys.stdout):
             med, spread = _stats(samples)
             w(f"{row:<22}{route:<18}{med:>10.3f}{spread:>8.0%}{med / base:>9.1f}\n")
             row = ""
+    if result.get("panda"):
+        w(f"\n{'Panda (7 joints)':<22}{'route':<18}{'us/call':>10}{'spread':>9}{'x C':>9}{'target':>10}\n")
     for row, routes in result.get("panda", {}).items():
         base = _stats(routes["C harness"])[0]
+        name = row
         for route, samples in routes.items():
             med, spread = _stats(samples)
-            w(f"{row:<22}{route:<18}{med:>10.3f}{spread:>8.0%}{med / base:>9.1f}\n")
+            target = ""
+            if route == "C harness" and name in PANDA_TARGETS:
+                goal = PANDA_TARGETS[name]
+                target = f"<= {goal:g}: {'met' if med <= goal else 'MISSED'}"
+            w(f"{row:<22}{route:<18}{med:>10.3f}{spread:>8.0%}{med / base:>9.1f}  {target}\n")
             row = ""
     w(f"\n{'study1-rns (6 s, 6000 steps)':<26}{'wall s':>8}{'spread':>8}{'steps/s':>9}{'x RT':>7}"
       f"{'stepping s':>12}{'steps/s':>9}{'x RT':>7}{'RSS MB':>8}\n")
