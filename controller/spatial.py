@@ -78,7 +78,7 @@ import numpy as np
 
 from ..plant import ArmModel, SpatialRNSModel, panda
 from ..plant.description import DescriptionError
-from ..plant.recursive import RecursiveArm, force_to_parent, rns_terms
+from ..plant.recursive import RecursiveArm, dM_Al_T_times, force_to_parent, rns_terms
 from ..plant.parameters import Parameter, override
 
 KINDS = ("rns", "os")
@@ -461,8 +461,8 @@ class SpatialController:
         def P_null(v):
             return ca.if_else(dyn, v - Y @ chol_solve_fast(W, M_Al @ v), P_pinv(v))
 
-        dM_Al = ca.jtimes(M_Al, th, thd)
-        thdd_RL = P_pinv(dM_Al.T @ _back_substitute(Rq, Q.T @ thd))         # (M_Al^+)^T thd = Rq^-1 Q^T thd
+        y = _back_substitute(Rq, Q.T @ thd)                   # (M_Al^+)^T thd = Rq^-1 Q^T thd
+        thdd_RL = P_pinv(dM_Al_T_times(rec, t, thd, y))       # (dM_Al/dt)^T y without differentiating the graph
         thdd_n = P_null(-cp["k_null"] * thd) + cp["k_rl"] * thdd_RL            # (23) + (21)
 
         # delayed / zero F_B: (33) as written

@@ -599,3 +599,39 @@ def _inertia_matrix(I):
     m, h, Ib = I
     H = ca.skew(h)
     return ca.vertcat(ca.horzcat(m * ca.DM.eye(3), -H), ca.horzcat(H, Ib))
+
+
+def dM_Al_T_times(arm: RecursiveArm, t, thd, y):
+    """(dM_Al/dt)^T y along theta_dot (B at rest), without differentiating the graph.
+
+    M_Al,j = -T I~_j S_j with I~_j = I_B + sum_{k<j} I_k (B's frame) and, with dT/dt = ad(V_A)^T T,
+    dI_k/dt = V_k x* I_k - I_k V_k x, dS_j/dt = V_{j-1} x S_j, y^ = T^T y:
+      (dM_Al^T y)_j = (V_A x y) . M_Al,j + S_j . (V_{j-1} x* (I~_j y^) - sum_{k<j} w_k),
+      w_k = V_k x* (I_k y^) - I_k (V_k x y^),
+    accumulated in the links' frames (S_j = [0; a_j] in frame j). ``t`` is the dict of :func:`rns_terms`.
+    """
+    pose, par = t["pose"], t["par"]
+    V, _ = arm.velocities(None, thd, pose)
+    R, p_ee = t["R_ee"], t["p_ee"]
+    yv = split6(y)
+    y_hat = _twist_A_to_B(R, p_ee, yv)                        # in B's frame
+    VA = split6(t["V_A"])
+    first = vec6(motion_cross_motion(VA, yv))
+    H = inertia_times(par["I_base"], y_hat)                   # I~_1 y^, B's frame
+    Wsum = (ca.DM.zeros(3), ca.DM.zeros(3))
+    yk = y_hat
+    out = []
+    for j in range(arm.n):
+        E, r = pose.E[j], pose.r[j]
+        a = ca.DM(arm.axes[j])
+        yk = motion_to_child(E, r, yk)                        # y^ in frame j
+        H = force_to_child(E, r, H)
+        Wsum = force_to_child(E, r, Wsum)
+        vj = V[j]
+        v_prev = (vj[0], vj[1] - a * thd[j])                  # V_{j-1} in frame j
+        term = motion_cross_force(v_prev, H)
+        out.append(_dot(a, term[1] - Wsum[1]))
+        hj = inertia_times(par["I"][j], yk)
+        wj = sub(motion_cross_force(vj, hj), inertia_times(par["I"][j], motion_cross_motion(vj, yk)))
+        H, Wsum = add(H, hj), add(Wsum, wj)
+    return t["M_Al"].T @ first + ca.vertcat(*out)

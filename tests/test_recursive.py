@@ -19,8 +19,8 @@ from helpers import rel
 
 from rnsfmu.controller.spatial import SpatialController, _panda_arm, spatial_controller_vector, sym_eig_jacobi
 from rnsfmu.plant import ArmModel, SpatialRNSModel, panda, paper_arm
-from rnsfmu.plant.recursive import (PLANE_PARAMETERS, RecursiveArm, plant_ode_function, plant_step_function,
-                                    rns_terms)
+from rnsfmu.plant.recursive import (PLANE_PARAMETERS, RecursiveArm, dM_Al_T_times, plant_ode_function,
+                                    plant_step_function, rns_terms)
 
 TOL = 1e-9
 N_STATES = 30
@@ -66,9 +66,11 @@ def test_rns_terms_equal_spatial_rns_model(record):
     th, thd, p = ca.SX.sym("th", n), ca.SX.sym("thd", n), ca.SX.sym("p", arm.np)
     t = rns_terms(rec, th, thd, p)
     t["dM_Al"] = ca.jtimes(t["M_Al"], th, thd)
+    y = ca.SX.sym("y", 6)
     keys = ["M_A", "M_Al", "M_l", "CG_A", "cg_l", "T", "J_B", "J", "Jdot_qd", "T_inv", "R_ee", "p_ee", "M_N",
             "b_N", "dM_Al", "K"]
     f = ca.Function("f", [th, thd, p], [t[k] for k in keys])
+    f_dy = ca.Function("f", [th, thd, p, y], [dM_Al_T_times(rec, t, thd, y)])
     P = arm.layout.values
     rng = np.random.default_rng(1)
     worst = dict.fromkeys(keys, 0.0)
@@ -80,6 +82,9 @@ def test_rns_terms_equal_spatial_rns_model(record):
         new = dict(zip(keys, (x.full() for x in f(q, qd, P))))
         for k in keys:
             worst[k] = max(worst[k], rel(new[k], old[k]))
+        yv = rng.normal(0, 1e-4, 6)
+        worst["dM_Al^T y (analytic)"] = max(worst.get("dM_Al^T y (analytic)", 0.0),
+                                            rel(f_dy(q, qd, P, yv).full(), old["dM_Al"].T @ yv[:, None]))
     record(f"rns_terms vs SpatialRNSModel.terms (Panda, {N_STATES} states)", worst)
     assert max(v for k, v in worst.items() if k != "K") < TOL, worst
     assert worst["K"] < 1e-7, worst      # the old K = M_A J + M_Al cancels m0-sized entries
