@@ -343,6 +343,7 @@ class RecursiveArm:
             if k == 0:
                 break
             Dinv = 1 / Dk
+            D[k] = Dinv
             # Ia = IA - U U^T / D, pa = pA + Ia c + U u / D
             U0, U1 = Uk[0] * Dinv, Uk[1] * Dinv
             Aa = A_ - _sym3([[Uk[0][i] * U0[j] for j in range(3)] for i in range(3)])
@@ -367,7 +368,7 @@ class RecursiveArm:
         a_prev = (-par["gravity"], ca.DM.zeros(3))
         for k in range(n):
             ak = add(motion_to_child(pose.E[k], pose.r[k], a_prev), C[k])
-            qdd[k] = (u[k] - dot6(U[k], ak)) / D[k]
+            qdd[k] = (u[k] - dot6(U[k], ak)) * (D[k] if k > 0 else 1 / D[k])     # D[k]: 1/D_k for k > 0
             ak = add(ak, scale(self._S(k), qdd[k]))
             a_prev = ak
         return ca.vertcat(*qdd)
