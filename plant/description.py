@@ -99,14 +99,36 @@ class Link:
 
 @dataclass(frozen=True)
 class Joint:
-    """A revolute joint: its frame in the parent body's frame at zero angle, and its unit axis."""
+    """A revolute joint: its frame in the parent body's frame at zero angle, and its unit axis.
+
+    Limits (URDF ``<limit>``; infinite where not given): the angle range ``lower`` .. ``upper``
+    [rad], the largest speed ``velocity`` [rad/s] and torque ``effort`` [N m].
+    """
 
     name: str
     origin_xyz: np.ndarray
     axis: np.ndarray
     origin_rot: np.ndarray = field(default_factory=lambda: np.eye(3))
+    lower: float = -math.inf
+    upper: float = math.inf
+    velocity: float = math.inf
+    effort: float = math.inf
 
     def __post_init__(self):
+        for key in ("lower", "upper", "velocity", "effort"):
+            try:
+                v = float(getattr(self, key))
+            except (TypeError, ValueError):
+                raise DescriptionError(f"joint {self.name!r}: {key} limit must be a number, "
+                                       f"got {getattr(self, key)!r}") from None
+            if math.isnan(v):
+                raise DescriptionError(f"joint {self.name!r}: {key} limit is NaN")
+            object.__setattr__(self, key, v)
+        if not self.lower <= self.upper:
+            raise DescriptionError(f"joint {self.name!r}: lower limit {self.lower} > upper limit {self.upper}")
+        if not (self.velocity > 0 and self.effort > 0):
+            raise DescriptionError(f"joint {self.name!r}: velocity and effort limits must be > 0, "
+                                   f"got {self.velocity}, {self.effort}")
         object.__setattr__(self, "origin_xyz", _vec3(self.origin_xyz, f"joint {self.name!r}: origin_xyz"))
         object.__setattr__(self, "origin_rot", _rotation(self.origin_rot, f"joint {self.name!r}: origin_rot"))
         axis = _vec3(self.axis, f"joint {self.name!r}: axis")
@@ -289,6 +311,27 @@ class _Body:
         return Link(name, self.mass, com, 0.5 * (ic + ic.T))
 
 
+def _limits(j, jtype: str, path) -> dict:
+    """The URDF <limit> of a joint as Joint keyword arguments (continuous joints: no angle range)."""
+    el = j.find("limit")
+    if el is None:
+        return {}
+    out = {}
+    what = f"URDF {path}: joint {j.get('name')!r} limit"
+    for key in ("effort", "velocity"):
+        if el.get(key) is not None:
+            v = _number(el.get(key), f"{what} {key}")
+            if v > 0:                         # 0 is how some URDFs say "not given"
+                out[key] = v
+    if jtype == "revolute":
+        lo, hi = el.get("lower"), el.get("upper")
+        if lo is not None and hi is not None:
+            lo, hi = _number(lo, f"{what} lower"), _number(hi, f"{what} upper")
+            if lo < hi:
+                out["lower"], out["upper"] = lo, hi
+    return out
+
+
 def from_urdf(path, root: str, tip: str, *, m0: float | None = None, I0: float | None = None,
               gravity=(0.0, 0.0, -9.81), name: str | None = None) -> ArmDescription:
     """The serial chain of revolute joints from link ``root`` to link ``tip`` of a URDF file.
@@ -398,7 +441,7 @@ def from_urdf(path, root: str, tip: str, *, m0: float | None = None, I0: float |
                        f"joint {j.get('name')!r} axis", default=[1, 0, 0])
         origin_xyz = pending_xyz + pending_rot @ xyz
         origin_rot = pending_rot @ rot
-        out_joints.append(Joint(j.get("name"), origin_xyz, axis, origin_rot))
+        out_joints.append(Joint(j.get("name"), origin_xyz, axis, origin_rot, **_limits(j, jtype, path)))
         pending_xyz, pending_rot = np.zeros(3), np.eye(3)
         current = [piece, lname]
         bodies.append(current)
@@ -432,8 +475,18 @@ def panda_urdf_path() -> Path:
     raise DescriptionError("example-robot-data is installed but ships no panda_description/urdf/panda.urdf")
 
 
-def panda(m0: float = 1.0e4, I0: float = 830.0, gravity=(0.0, 0.0, -9.81)) -> ArmDescription:
-    """The Franka Panda from ``panda_link0`` to ``panda_hand`` (7 revolute joints; the fingers are locked)."""
-    arm = from_urdf(panda_urdf_path(), "panda_link0", "panda_hand", m0=m0, I0=I0, gravity=gravity, name="panda")
-    return ArmDescription(arm.name, arm.links, arm.joints, arm.base, arm.ee_xyz, arm.ee_rot, arm.gravity,
-                          q0=np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]))
+PANDA_READY = np.array([0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4])
+
+
+def panda(m0: float = 1.0e4, I0: float = 830.0, gravity=(0.0, 0.0, -9.81), tip: str = "panda_hand",
+          q0=None) -> ArmDescription:
+    """The Franka Panda from ``panda_link0`` to ``tip`` (7 revolute joints; the fingers are locked).
+
+    ``tip`` ``panda_hand`` (the flange of the hand, default) or ``panda_hand_tcp`` (the tool centre
+    point 0.1034 m further, the spatial study's). ``q0`` defaults to the "ready" pose rounded to
+    1e-3 rad for ``panda_hand`` and exact (``PANDA_READY``) otherwise.
+    """
+    arm = from_urdf(panda_urdf_path(), "panda_link0", tip, m0=m0, I0=I0, gravity=gravity, name="panda")
+    if q0 is None:
+        q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]) if tip == "panda_hand" else PANDA_READY
+    return ArmDescription(arm.name, arm.links, arm.joints, arm.base, arm.ee_xyz, arm.ee_rot, arm.gravity, q0=q0)

@@ -71,8 +71,25 @@ def _raw_file() -> dict:
     return data
 
 
-def scenario_names() -> list[str]:
-    return list(_raw_file()["scenarios"])
+def scenario_names(family: str | None = None) -> list[str]:
+    """Every scenario of scenarios.toml, or those of one family ("planar" or "spatial")."""
+    names = list(_raw_file()["scenarios"])
+    if family is None:
+        return names
+    return [n for n in names if scenario_family(n) == family]
+
+
+def scenario_family(name: str) -> str:
+    """ "planar" or "spatial": the family of the scenario's arm (no resolution)."""
+    from .plant.arms import is_planar
+    raw = _raw_file()["scenarios"].get(name)
+    if raw is None:
+        raise ScenarioError(f"unknown scenario {name!r}; valid: {', '.join(_raw_file()['scenarios'])}")
+    arm = raw.get("arm", _raw_file()["defaults"].get("arm", "paper3r"))
+    try:
+        return "planar" if is_planar(arm) else "spatial"
+    except DescriptionError as exc:
+        raise ScenarioError(f"scenario {name!r}: {exc}") from None
 
 
 @functools.lru_cache(maxsize=None)
@@ -158,6 +175,9 @@ class Scenario:
     n_waypoints: int
     trajectory_names: tuple[str, ...]
     w: np.ndarray                   # trajectory parameter vector
+    family: str = "planar"          # "planar" (the paper's studies) or "spatial" (rnsfmu.spatial_scenarios)
+    n_segments: int = 0             # spatial: slots of the path (``w`` is ``path_parameters(n_segments)``)
+    model: np.ndarray | None = None  # the controller's arm model when it differs from the plant's arm
     settings: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))  # the merged TOML entries
 
     @property
@@ -166,7 +186,8 @@ class Scenario:
 
     @property
     def p(self) -> np.ndarray:
-        return _ro(self.q[:self.arm_np])
+        """The controller's model of the arm: the plant's arm parameters unless ``model`` overrides them."""
+        return _ro(self.q[:self.arm_np] if self.model is None else self.model)
 
     @property
     def half_cycle_time(self) -> float:
@@ -277,6 +298,9 @@ def load_scenario(name: str, **overrides) -> Scenario:
     data = _raw_file()
     if name not in data["scenarios"]:
         raise ScenarioError(f"unknown scenario {name!r}; valid: {', '.join(data['scenarios'])}")
+    if scenario_family(name) == "spatial":
+        from .spatial_scenarios import resolve_spatial
+        return resolve_spatial(name, _merge(data.get("spatial_defaults", {}), data["scenarios"][name]), overrides)
     raw = _merge(data["defaults"], data["scenarios"][name])
     unknown = set(raw) - set(SETTINGS) - {"controller_parameters", "trajectory", "plant"}
     if unknown:

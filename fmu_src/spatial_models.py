@@ -1,0 +1,162 @@
+"""The FMUs of a spatial arm (any serial chain of a URDF) as :class:`FmuSpec` data.
+
+For one arm description: the plant (the arm with its TCP on a plane, ``plant/table.py``), RNS-C and
+OS-C with the 6-D pose task and the force loop along the normal (``controller/spatial_task.py``),
+and one arm-independent path generator (``controller/path.py``). Same shared wrapper and builder
+as the planar FMUs (:mod:`rnsfmu.fmu.models`); no math here, only the arrangement into the
+wrapper's (x, u, p, t) form and the names.
+
+FMI names (what other tools wire to): plant inputs ``tau[k]``; outputs ``theta[k]``, ``theta_dot[k]``,
+``f_normal``, ``ee_x``/``ee_y``/``ee_z`` (TCP position) ...; parameters ``theta0[k]``, ``theta_dot0[k]``,
+``surface.stiffness``, ``surface.damping`` ...; controller inputs ``theta[k]``, ``theta_dot[k]``,
+``f_meas``, the references ``p_des_*``, ``v_des_*``, ``a_des_*``, ``f_des`` and the plant's base wrench
+``base_force_*``, ``base_moment_*``; output ``tau[k]``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..controller.path import N_SEGMENTS, OUTPUTS as PATH_OUTPUTS, build_path, path_parameters
+from ..controller.spatial_task import SpatialTaskController
+from ..plant.description import ArmDescription
+from ..plant.table import TablePlant
+from .models import MIN_SUBSTEP, _joint_vars, _param_vars
+from .spec import FmuSpec, Variable
+
+XYZ = "xyz"
+CONTROLLER_TUNABLE = ("kp", "kd", "kf", "kp_rot", "kd_rot", "k_null", "k_rl", "fb_mode", "dyn_consistent",
+                      "saturate", "orient.roll", "orient.pitch", "orient.yaw")
+
+
+def _xyz(name, description, unit, start=0.0):
+    return [Variable(f"{name}_{a}", start, unit, f"{description}, world {a}") for a in XYZ]
+
+
+def arm_summary(desc: ArmDescription) -> str:
+    joints = ", ".join(j.name for j in desc.joints)
+    return f"arm {desc.name!r}, {desc.n} revolute joints ({joints})"
+
+
+def identifiers(name: str) -> dict[str, str]:
+    """component -> model identifier of the FMUs of arm ``name``."""
+    return {"plant": f"rnsfmu_{name}_plant", "rns": f"rnsfmu_{name}_rns_controller",
+            "os": f"rnsfmu_{name}_os_controller", "path": "rnsfmu_path"}
+
+
+def table_plant_spec(plant: TablePlant, model_identifier: str) -> FmuSpec:
+    """The arm with point contact of its TCP on a plane; internal RK4 with substeps of at most ``substep``."""
+    n, desc = plant.n, plant.desc
+    f = plant.functions()
+    q0 = desc.q0 if desc.q0 is not None else np.zeros(n)
+    params = _param_vars(plant.params)
+    params += [Variable(f"theta0[{k}]", float(q0[k - 1]), "rad", f"initial joint angle, joint {k}",
+                        variability="fixed") for k in range(1, n + 1)]
+    params += [Variable(f"theta_dot0[{k}]", 0.0, "rad/s", f"initial joint velocity, joint {k}", variability="fixed")
+               for k in range(1, n + 1)]
+    params += [Variable("substep", 1.0e-4, "s", "largest RK4 substep of the internal integrator",
+                        variability="fixed", min=MIN_SUBSTEP)]
+    inputs = _joint_vars("tau", n, "joint torque", "N.m")
+    outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
+               + _xyz("ee", "TCP position", "m") + _xyz("ee_v", "TCP velocity", "m/s")
+               + [Variable("f_normal", 0.0, "N", "normal contact force K delta + D delta_dot")]
+               + _xyz("f_contact", "contact force on the TCP (normal and friction)", "N")
+               + _xyz("base_force", "force of the base on link 1 under the torque of the last step", "N")
+               + _xyz("base_moment", "moment (about the world origin) of the base on link 1", "N.m")
+               + [Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm"),
+                  Variable("penetration", 0.0, "m", "penetration delta of the TCP into the plane")])
+    nq = plant.nq
+    x = ca.SX.sym("x", 3 * n)          # [theta; theta_dot; tau held over the last step]
+    u, p = ca.SX.sym("u", n), ca.SX.sym("p", len(params))
+    t, h = ca.SX.sym("t"), ca.SX.sym("h")
+    q = p[:nq]
+    init = ca.Function("plant_init", [p], [ca.vertcat(p[nq:nq + 2 * n], ca.DM.zeros(n))], ["p"], ["x0"])
+    step = ca.Function("plant_step", [x, u, p, t, h], [ca.vertcat(f["rk4"](x[:2 * n], u, q, h), u)],
+                       ["x", "u", "p", "t", "h"], ["x_next"])
+    y = f["outputs"](x[:2 * n], x[2 * n:], q)
+    output = ca.Function("plant_output", [x, u, p, t], [ca.vertcat(*y)], ["x", "u", "p", "t"], ["y"])
+    return FmuSpec(model_identifier, f"Spatial arm with its tool centre point in contact with a plane (bilateral or "
+                   f"unilateral spring/damper along the normal, optional viscous-Coulomb friction), gravity, fixed-step "
+                   f"RK4; {arm_summary(desc)}", params, inputs, outputs, 3 * n, init, step, output,
+                   substep_parameter="substep", extra={"arm": desc.name})
+
+
+def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: str,
+                            controller: SpatialTaskController | None = None) -> FmuSpec:
+    """RNS-C or OS-C with the 6-D pose task: torque as a direct-feedthrough function of the inputs."""
+    ctrl = controller or SpatialTaskController(desc, kind)
+    law = ctrl.function()
+    n = desc.n
+    params = _param_vars(ctrl.params, CONTROLLER_TUNABLE) + _param_vars(ctrl.arm.layout.parameters)
+    q0 = desc.q0 if desc.q0 is not None else np.zeros(n)
+    inputs = ([Variable(f"theta[{k}]", float(q0[k - 1]), "rad", f"measured joint angle, joint {k}")
+               for k in range(1, n + 1)]
+              + _joint_vars("theta_dot", n, "measured joint velocity", "rad/s")
+              + [Variable("f_meas", 0.0, "N", "measured normal contact force")]
+              + _xyz("p_des", "desired TCP position", "m") + _xyz("v_des", "desired TCP velocity", "m/s")
+              + _xyz("a_des", "desired TCP acceleration", "m/s2")
+              + [Variable("f_des", 0.0, "N", "desired normal contact force")]
+              + _xyz("base_force", "measured force of the base on link 1 (for the delayed F_B)", "N")
+              + _xyz("base_moment", "measured moment of the base on link 1 about the world origin", "N.m"))
+    outputs = (_joint_vars("tau", n, "joint torque command", "N.m")
+               + [Variable("saturated", 0.0, "1", "1 when a torque command was clipped to tau_max"),
+                  Variable("cond_mobility", 1.0, "1", "condition number of the 6x6 mobility tensor J M^-1 J^T"),
+                  Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm (model)"),
+                  Variable("position_error", 0.0, "m", "|P_t (p_des - p)|: TCP position error in the plane"),
+                  Variable("orientation_error", 0.0, "rad", "|e_R|: TCP orientation error (sin of the angle)"),
+                  Variable("force_error", 0.0, "N", "f_des - f_meas")]
+               + _xyz("F_B_force", "base constraint force used by the law (zero for OS-C)", "N")
+               + _xyz("F_B_moment", "base constraint moment used by the law (zero for OS-C)", "N.m"))
+    nc = len(ctrl.params)
+    x, u, p = ca.SX.sym("x", 0), ca.SX.sym("u", len(inputs)), ca.SX.sym("p", len(params))
+    t, h = ca.SX.sym("t"), ca.SX.sym("h")
+    i = 2 * n
+    args = [u[:n], u[n:i], u[i], u[i + 1:i + 4], u[i + 4:i + 7], u[i + 7:i + 10], u[i + 10], u[i + 11:i + 17],
+            p[:nc], p[nc:]]
+    y = ca.vertcat(*law(*args))
+    init = ca.Function(f"{kind}_init", [p], [ca.DM.zeros(0)], ["p"], ["x0"])
+    step = ca.Function(f"{kind}_step", [x, u, p, t, h], [x], ["x", "u", "p", "t", "h"], ["x_next"])
+    output = ca.Function(f"{kind}_output", [x, u, p, t], [y], ["x", "u", "p", "t"], ["y"])
+    title = {"rns": "Reaction null-space motion/force controller RNS-C (Nenchev, Okawa, Sone 2015, (32)-(33))",
+             "os": "Operational-space motion/force controller OS-C ((5)-(6))"}[kind]
+    return FmuSpec(model_identifier, f"{title}, 6-D pose task with force along the plane's normal; "
+                   f"{arm_summary(desc)}", params, inputs, outputs, 0, init, step, output, extra={"arm": desc.name})
+
+
+def path_spec(n_segments: int = N_SEGMENTS, model_identifier="rnsfmu_path") -> FmuSpec:
+    """The reference of the spatial studies: a path of lines, arcs and pauses in a plane, and a force ramp."""
+    path = build_path(n_segments)
+    params = _param_vars(path_parameters(n_segments))
+    outputs = (_xyz("p_des", "desired TCP position", "m") + _xyz("v_des", "desired TCP velocity", "m/s")
+               + _xyz("a_des", "desired TCP acceleration", "m/s2")
+               + [Variable("f_des", 0.0, "N", "desired normal contact force")])
+    assert PATH_OUTPUTS == ["p_des", "v_des", "a_des", "f_des"]
+    x, u = ca.SX.sym("x", 0), ca.SX.sym("u", 0)
+    p, t, h = ca.SX.sym("p", len(params)), ca.SX.sym("t"), ca.SX.sym("h")
+    init = ca.Function("path_init", [p], [ca.DM.zeros(0)], ["p"], ["x0"])
+    step = ca.Function("path_step", [x, u, p, t, h], [x], ["x", "u", "p", "t", "h"], ["x_next"])
+    output = ca.Function("path_output", [x, u, p, t], [ca.vertcat(*path(t, p))], ["x", "u", "p", "t"], ["y"])
+    return FmuSpec(model_identifier, f"Reference of the spatial studies: {n_segments} path segments (lines, arcs, "
+                   "pauses) in a plane with quintic timing, and a quintic force ramp", params, [], outputs, 0,
+                   init, step, output)
+
+
+def arm_specs(desc: ArmDescription, name: str | None = None) -> list[FmuSpec]:
+    """The four FMUs of a spatial arm: plant, RNS-C, OS-C, path."""
+    ids = identifiers(name or desc.name)
+    plant = TablePlant(desc)
+    return [table_plant_spec(plant, ids["plant"]), spatial_controller_spec(desc, "rns", ids["rns"]),
+            spatial_controller_spec(desc, "os", ids["os"]), path_spec()]
+
+
+def build_arm(desc: ArmDescription, out_dir, name: str | None = None, progress=None) -> dict[str, Path]:
+    """Build the FMUs of ``desc`` into ``out_dir`` (skipping those whose inputs did not change)."""
+    from .builder import build_fmu
+    out = {}
+    for spec in arm_specs(desc, name):
+        if progress:
+            progress(spec.model_identifier)
+        out[spec.model_identifier] = build_fmu(spec, out_dir)
+    return out

@@ -1,0 +1,134 @@
+"""The spatial study's system: path -> controller <-> plant, as SSP 1.0, and a run's signals -> the study's Table.
+
+``build_spatial_ssp(scenario, fmu_dir, out_dir)`` packs ``<out_dir>/<scenario>.ssp`` from the resolved
+scenario (the one source of every number) and the FMUs of its arm (``rnsfmu.fmu.spatial_models``, built into
+``fmu_dir``); the archive is generic SSP (``rnsfmu.ssp.sspxml``) that any engine runs. Connections: path
+p_des_*, v_des_*, a_des_*, f_des -> controller; plant theta[k], theta_dot[k], f_normal (-> f_meas),
+base_force_*, base_moment_* -> controller; controller tau[k] -> plant.
+``table(raw, scenario)`` turns a run's recorded signals ('component.variable') into the Table of
+``rnsfmu.spatial_study`` (same columns and semantics as its reference simulation).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .fmu.spatial_models import identifiers
+from .metrics import Table
+from .spatial_study import add_derived, record_columns
+from .ssp import sspxml
+from .ssp.sspxml import Component, Connector, Parameter, ParameterSet, SSPError, System
+
+COMPONENTS = ("path", "controller", "plant")
+XYZ = "xyz"
+
+
+def fmu_identifiers(scenario) -> dict[str, str]:
+    ids = identifiers(scenario.arm)
+    return {"path": ids["path"], "controller": ids[scenario.controller], "plant": ids["plant"]}
+
+
+def connections(n: int) -> list[tuple[str, str, str, str]]:
+    c = [("path", f"{r}_{a}", "controller", f"{r}_{a}") for r in ("p_des", "v_des", "a_des") for a in XYZ]
+    c += [("path", "f_des", "controller", "f_des")]
+    c += [("plant", f"{q}[{k}]", "controller", f"{q}[{k}]") for q in ("theta", "theta_dot") for k in range(1, n + 1)]
+    c += [("plant", "f_normal", "controller", "f_meas")]
+    c += [("plant", f"base_{w}_{a}", "controller", f"base_{w}_{a}") for w in ("force", "moment") for a in XYZ]
+    c += [("controller", f"tau[{k}]", "plant", f"tau[{k}]") for k in range(1, n + 1)]
+    return c
+
+
+def parameter_values(s) -> dict[str, dict[str, float]]:
+    """component -> {FMU parameter name: value}, all from the resolved scenario."""
+    plant = dict(zip(s.plant_names, map(float, s.q)))
+    plant.update({f"theta0[{k + 1}]": float(v) for k, v in enumerate(s.theta0)})
+    plant.update({f"theta_dot0[{k + 1}]": float(v) for k, v in enumerate(s.theta_dot0)})
+    plant["substep"] = float(s.substep)
+    controller = dict(zip(s.controller_names, map(float, s.c)))
+    controller.update(zip(s.plant_names[:s.arm_np], map(float, s.p)))
+    return {"path": dict(zip(s.trajectory_names, map(float, s.w))), "controller": controller, "plant": plant}
+
+
+def _interface(fmu: Path):
+    from fmpy import read_model_description
+    try:
+        return read_model_description(str(fmu), validate=False)
+    except Exception as e:  # noqa: BLE001 - fmpy raises plain Exceptions
+        raise SSPError(f"{fmu}: cannot read modelDescription.xml: {e}") from None
+
+
+def _param(var, value) -> Parameter:
+    if var.type == "Boolean":
+        return Parameter(var.name, "Boolean", bool(value))
+    if var.type == "Integer":
+        return Parameter(var.name, "Integer", int(round(value)))
+    return Parameter(var.name, "Real", float(value), var.unit or None)
+
+
+def build_spatial_ssp(s, fmu_dir, out_dir) -> Path:
+    """Pack ``<out_dir>/<s.name>.ssp`` for the resolved spatial scenario ``s``."""
+    fmu_dir = Path(fmu_dir)
+    fmus = {}
+    for comp, mid in fmu_identifiers(s).items():
+        f = fmu_dir / f"{mid}.fmu"
+        if not f.is_file():
+            raise SSPError(f"{f}: no such FMU (the {comp} of scenario {s.name!r}); build them with "
+                           f"`rnsfmu build --arm {s.arm} --out {fmu_dir.parent}`")
+        fmus[comp] = f
+    values = parameter_values(s)
+    comps, ssvs = [], {}
+    for name in COMPONENTS:
+        md = _interface(fmus[name])
+        by_name = {v.name: v for v in md.modelVariables}
+        connectors = [Connector(v.name, v.causality, v.type, (v.unit or None) if v.type == "Real" else None)
+                      for v in md.modelVariables if v.causality in ("input", "output")]
+        params = []
+        for pname, value in values[name].items():
+            if pname not in by_name or by_name[pname].causality != "parameter":
+                raise SSPError(f"{fmus[name]}: scenario {s.name!r} sets {name} parameter {pname!r}, which the FMU "
+                               f"does not have")
+            params.append(_param(by_name[pname], value))
+        ssv = f"resources/{name}.ssv"
+        ssvs[ssv] = sspxml.ssv_bytes(ParameterSet(s.name, params, f"{name} parameters of scenario {s.name}"))
+        comps.append(Component(name, f"resources/{fmus[name].name}", connectors, [ssv]))
+    system = System(s.name, comps, connections(len(s.theta0)), s.description or s.name, 0.0, s.stop_time,
+                    s.sampling_period)
+    ssd = sspxml.ssd_bytes(system)
+    sspxml.parse(ssd, sspxml.SSD_NAME, "ssd")          # never write an invalid document
+    for name, data in ssvs.items():
+        sspxml.parse(data, name, "ssv")
+    resources = dict(ssvs)
+    resources.update({c.source: fmus[c.name] for c in system.components})
+    return sspxml.write_ssp(Path(out_dir) / f"{s.name}.ssp", ssd, resources)
+
+
+def table(raw, arm: str) -> Table:
+    """The spatial study's Table from a run's signals (see the module docstring); ``arm`` names the arm."""
+    from .spatial_scenarios import table_plant
+    plant = table_plant(arm)
+    n = plant.n
+    idx = {c: i for i, c in enumerate(raw.columns)}
+    source = {f"{q}[{k}]": f"plant.{q}[{k}]" for q in ("theta", "theta_dot") for k in range(1, n + 1)}
+    source.update({f"ee_{a}": f"plant.ee_{a}" for a in XYZ})
+    source["f_normal"] = "plant.f_normal"
+    source.update({f"base_{w}_{a}": f"plant.base_{w}_{a}" for w in ("force", "moment") for a in XYZ})
+    source.update({f"tau[{k}]": f"plant.tau[{k}]" for k in range(1, n + 1)})
+    source.update({f"tau_cmd[{k}]": f"controller.tau[{k}]" for k in range(1, n + 1)})
+    for d in ("saturated", "cond_mobility", "kinetic_energy", "position_error", "orientation_error", "force_error"):
+        source[d] = f"controller.{d}"
+    source.update({f"F_B_{w}_{a}": f"controller.F_B_{w}_{a}" for w in ("force", "moment") for a in XYZ})
+    source.update({f"{r}_{a}": f"path.{r}_{a}" for r in ("p_des", "v_des", "a_des") for a in XYZ})
+    source["f_des"] = "path.f_des"
+    columns = record_columns(n)
+    data = np.full((len(raw.time), len(columns)), np.nan)
+    for j, c in enumerate(columns):
+        if c == "t":
+            data[:, j] = raw.time
+        elif c in source:
+            if source[c] not in idx:
+                raise SSPError(f"the run recorded no signal {source[c]!r}")
+            data[:, j] = raw.data[:, idx[source[c]]]
+    pp = raw.parameters["plant"]
+    add_derived(columns, data, arm, np.array([pp[name] for name in plant.arm.layout.names]))
+    return Table(columns, data)
