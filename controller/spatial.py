@@ -390,20 +390,33 @@ class SpatialController:
     def function(self) -> ca.Function:
         args = self.symbols()
         th, thd, w_meas, V_dot_ref, w_ref, base_wrench, c, p = args
-        cp = {name: c[i] for i, name in enumerate(self.names)}
         suffix = "_expanded" if self.expanded else ""
-        if self.kind == "os":
-            law = self._os_expanded if self.expanded else self._os
-            tau, cond, ke, F_B = law(th, thd, w_ref, V_dot_ref, cp, p)
-        else:
-            law = self._rns_expanded if self.expanded else self._rns
-            tau, cond, ke, F_B = law(th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p)
+        tau, cond, ke, F_B = self.expressions(*args)
         # cse: the model's expressions share many identical sub-graphs; merging them is exact
         return ca.Function(f"{self.kind}_spatial_controller{suffix}", args, [tau, cond, ke, F_B], INPUTS, OUTPUTS,
                            {"cse": True})
 
+    def expressions(self, th, thd, w_meas, V_dot_ref, w_ref, base_wrench, c, p, gravity_weight=None,
+                    posture_acc=None):
+        """(tau, cond_mobility, kinetic_energy, F_B) as expressions of the law's inputs (``INPUTS``).
+
+        OS-C only (ignored by RNS-C, which prescribes the whole joint acceleration): ``gravity_weight`` g_w
+        and ``posture_acc`` a_p add the null-space torque N^T (g_w g + M a_p), N^T = I - J^T J_M#^T: g_w = 1
+        compensates the null-space part of gravity that the printed (5) leaves (its task-space bias holds only
+        the part that maps into the task), a_p = kp (q_posture - theta) is a posture PD's acceleration.
+        """
+        cp = {name: c[i] for i, name in enumerate(self.names)}
+        if self.kind == "os":
+            if self.expanded:
+                if gravity_weight is not None or posture_acc is not None:
+                    raise DescriptionError("the expanded OS-C has no null-space torque terms")
+                return self._os_expanded(th, thd, w_ref, V_dot_ref, cp, p)
+            return self._os(th, thd, w_ref, V_dot_ref, cp, p, gravity_weight, posture_acc)
+        law = self._rns_expanded if self.expanded else self._rns
+        return law(th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p)
+
     # ----------------------------------------------------------------- OS-C (recursive dynamics)
-    def _os(self, th, thd, w_ref, V_dot_ref, cp, p):
+    def _os(self, th, thd, w_ref, V_dot_ref, cp, p, gravity_weight=None, posture_acc=None):
         """(5)-(6) rearranged without explicit inverses (L L^T = M, Y = L^-1 J^T, J M^-1 J^T = Y^T Y):
         tau = J^T (M_e (V_dot_ref + J M^-1 (c + g) - J6dot qd + k J qd) - w_ref) - k M qd, since
         (I - J^T J_M#^T)(-M k qd) = -k M qd + k J^T M_e J qd."""
@@ -421,8 +434,15 @@ class SpatialController:
         k = cp["k_null"]
         Mqd = M @ thd
         z = V_dot_ref + Y.T @ tri_solve(L, b) - Jdqd + k * (J @ thd)
+        tau_n = ca.SX.zeros(n)                    # N^T y = y - J^T M_e J M^-1 y, folded into the task solve
+        if gravity_weight is not None:
+            tau_n = tau_n + gravity_weight * rec.rnea_pass(th, 0 * thd, None, par, pose)[0]
+        if posture_acc is not None:
+            tau_n = tau_n + M @ posture_acc
+        if gravity_weight is not None or posture_acc is not None:
+            z = z - Y.T @ tri_solve(L, tau_n)
         F = chol_solve_fast(mobility, z) - w_ref
-        tau = J.T @ F - k * Mqd
+        tau = J.T @ F - k * Mqd + tau_n
         return tau, cond_spd(mobility, LAW_SWEEPS), 0.5 * ca.dot(thd, Mqd), ca.SX.zeros(6)
 
     # ----------------------------------------------------------------- RNS-C (recursive dynamics)

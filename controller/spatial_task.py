@@ -95,14 +95,6 @@ def orientation_error(R, R0):
     return 0.5 * ca.vertcat(E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1])
 
 
-def null_space_torque(J, M, z):
-    """N^T z = z - J^T M_e J M^-1 z, M_e = (J M^-1 J^T)^-1 (the dynamically consistent null space of J)."""
-    from .spatial import chol_solve
-    Minv = chol_solve(M, ca.horzcat(J.T, z))
-    Minv_JT, Minv_z = Minv[:, :J.shape[0]], Minv[:, J.shape[0]:]
-    return z - J.T @ chol_solve(J @ Minv_JT, J @ Minv_z)
-
-
 class SpatialTaskController:
     """The casadi Function of the planar-contact task under law ``kind`` ('rns' or 'os') for ``desc``."""
 
@@ -123,9 +115,10 @@ class SpatialTaskController:
         c, p = ca.SX.sym("c", len(self.params)), ca.SX.sym("p", arm.np)
         cp = {name: c[i] for i, name in enumerate(self.names)}
         nt = len(self.task_params)
-        kin = arm.kinematics(th, p)
-        pos, R = kin.p_ee, kin.R_ee
-        V = kin.J6 @ thd
+        rec = self.law.rec                       # the law's own recursive kinematics (cse merges the two)
+        pose = rec.pose(th, rec.unpack(p))
+        pos, R = pose.p_ee, pose.R_ee
+        V = rec.jacobian(pose) @ thd
         vel, omega = V[0:3], V[3:6]
         nn = ca.vertcat(cp["surface.normal_x"], cp["surface.normal_y"], cp["surface.normal_z"])
         nrm = nn / ca.norm_2(nn)
@@ -137,14 +130,10 @@ class SpatialTaskController:
         f_ref = f_des + cp["kf"] * (f_des - f_meas)
         w_ref = ca.vertcat(f_ref * nrm, ca.SX.zeros(3))
         w_meas = ca.vertcat(f_meas * nrm, ca.SX.zeros(3))
-        law = self.law.function()
-        out = law(th, thd, w_meas, ca.vertcat(a_ref, alpha_ref), w_ref, base_wrench, c[nt:], p)
-        tau_cmd, cond, ke, F_B = out
-        if self.kind == "os":
-            q_post = ca.vertcat(*[cp[f"q_posture[{k}]"] for k in range(1, n + 1)])
-            M = arm.mass_matrix(th, p, kin)
-            z = cp["gravity_joint_space"] * arm.gravity_vector(th, p, kin) + M @ (cp["kp_posture"] * (q_post - th))
-            tau_cmd = tau_cmd + null_space_torque(kin.J6, M, z)
+        q_post = ca.vertcat(*[cp[f"q_posture[{k}]"] for k in range(1, n + 1)])
+        tau_cmd, cond, ke, F_B = self.law.expressions(
+            th, thd, w_meas, ca.vertcat(a_ref, alpha_ref), w_ref, base_wrench, c[nt:], p,
+            gravity_weight=cp["gravity_joint_space"], posture_acc=cp["kp_posture"] * (q_post - th))
         tau_max = ca.vertcat(*[cp[f"tau_max[{k}]"] for k in range(1, n + 1)])
         sat = cp["saturate"] > 0.5
         tau = ca.if_else(sat, ca.fmin(ca.fmax(tau_cmd, -tau_max), tau_max), tau_cmd)

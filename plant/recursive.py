@@ -464,67 +464,6 @@ class RecursiveArm:
         }
 
 
-# ----------------------------------------------------------------------------- plant: point contact on a plane
-PLANE_PARAMETERS = [
-    ("plane.normal_x", 0.0, "", "unit normal of the contact plane (out of the material), world x"),
-    ("plane.normal_y", 0.0, "", "unit normal of the contact plane, world y"),
-    ("plane.normal_z", 1.0, "", "unit normal of the contact plane, world z"),
-    ("plane.offset", 0.0, "m", "the plane is {x : normal . x = offset}"),
-    ("plane.stiffness", 5.0e4, "N/m", "contact spring constant along the normal"),
-    ("plane.damping", 5.0e2, "N.s/m", "contact damper constant along the normal"),
-    ("plane.unilateral", 1.0, "", "1: f = max(0, K d + D d'), 0: bilateral"),
-]
-
-
-def plane_contact_wrench(p_ee, v_ee, env):
-    """The wrench [f n; 0] on the EE of a spring-damper along the plane normal (penetration d = offset - n.p)."""
-    nrm = env[0:3]
-    delta = env[3] - _dot(nrm, p_ee)
-    f_lin = env[4] * delta - env[5] * _dot(nrm, v_ee)
-    f = ca.if_else(env[6] > 0.5, ca.fmax(0, f_lin), f_lin)
-    return ca.vertcat(f * nrm, ca.DM.zeros(3))
-
-
-def plant_ode_function(model, name="panda_plane_ode"):
-    """x = [q; qd], tau, p (arm), env (PLANE_PARAMETERS) -> x_dot, with the plane contact at the EE point.
-
-    ``model`` is a RecursiveArm (ABA) or an ArmModel (expanded matrices, for the comparison)."""
-    n = model.n
-    x, tau, p, env = ca.SX.sym("x", 2 * n), ca.SX.sym("tau", n), ca.SX.sym("p", model.np), ca.SX.sym("env", 7)
-    q, qd = x[:n], x[n:]
-    if isinstance(model, RecursiveArm):
-        par = model.unpack(p)
-        pose = model.pose(q, par)
-        V, _ = model.velocities(q, qd, pose)
-        v, w = V[-1]
-        v_ee = pose.R[-1] @ (v + _cross(w, par["ee"]))
-        w_ee = plane_contact_wrench(pose.p_ee, v_ee, env)
-        qdd = model.aba(q, qd, tau, par, pose, w_ee)
-    else:
-        kin = model.kinematics(q, p)
-        w_ee = plane_contact_wrench(kin.p_ee, kin.J6[0:3, :] @ qd, env)
-        qdd = model.forward_dynamics(q, qd, tau, p, w_ee, kin)
-    return ca.Function(name, [x, tau, p, env], [ca.vertcat(qd, qdd)], ["x", "tau", "p", "env"], ["x_dot"],
-                       {"cse": True})
-
-
-def plant_step_function(model, h=1e-4, substeps=10, name="panda_plane_step"):
-    """One macro step (``substeps`` classical RK4 steps of ``h``, tau held): (x, tau, p, env) -> x_next.
-
-    An MX graph that calls the SX ODE 4 * substeps times (the generated C calls one compact function)."""
-    ode = plant_ode_function(model, name + "_ode")
-    n = model.n
-    x, tau, p, env = ca.MX.sym("x", 2 * n), ca.MX.sym("tau", n), ca.MX.sym("p", model.np), ca.MX.sym("env", 7)
-    xn = x
-    for _ in range(substeps):
-        k1 = ode(xn, tau, p, env)
-        k2 = ode(xn + h / 2 * k1, tau, p, env)
-        k3 = ode(xn + h / 2 * k2, tau, p, env)
-        k4 = ode(xn + h * k3, tau, p, env)
-        xn = xn + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function(name, [x, tau, p, env], [xn], ["x", "tau", "p", "env"], ["x_next"])
-
-
 # ----------------------------------------------------------------------------- the EE-rooted RNS model
 def _wrench_B_to_A(R, p, F):
     """T F: a wrench at B's origin in B's axes -> at A's origin (pose (R, p) in B) in A's axes."""

@@ -11,8 +11,9 @@ With p the TCP position and v its velocity:
   -(mu f tanh(s / v_eps) / s + b) v_t with s = sqrt(|v_t|^2 + s_min^2), s_min = 1e-12 m/s (smooth at v_t = 0);
 * the wrench on the TCP [f n + f_t; 0] (a point contact: no moment about the TCP).
 
-The plant is the fixed-base arm under that wrench and gravity: M(q) qdd + c + g = tau + J6^T w
-(``ArmModel``). Its parameters: the arm's (``ParameterLayout``) then the environment's
+The plant is the fixed-base arm under that wrench and gravity: M(q) qdd + c + g = tau + J6^T w, solved by
+the articulated-body algorithm of ``plant.recursive.RecursiveArm`` (``dynamics="expanded"``: by the expanded
+matrices of ``ArmModel``, the slower independent form the tests compare with). Its parameters: the arm's (``ParameterLayout``) then the environment's
 (``table_parameters``), one flat vector ``q`` as for the planar plant.
 """
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 from .description import ArmDescription, DescriptionError
 from .dynamics import ArmModel
 from .parameters import POSITIVE_STIFFNESS, Parameter, override
+from .recursive import RecursiveArm, _cross
 
 S_MIN = 1e-12        # m/s, regularises |v_t| at rest
 
@@ -77,9 +79,12 @@ class TablePlant:
     OUTPUTS = ["theta", "theta_dot", "ee_pos", "ee_vel", "f_normal", "f_contact", "base_wrench", "kinetic_energy",
                "penetration"]
 
-    def __init__(self, desc: ArmDescription, **environment):
-        self.desc = desc
+    def __init__(self, desc: ArmDescription, dynamics: str = "recursive", **environment):
+        if dynamics not in ("recursive", "expanded"):
+            raise DescriptionError(f"dynamics must be 'recursive' or 'expanded', got {dynamics!r}")
+        self.desc, self.dynamics = desc, dynamics
         self.arm = ArmModel(desc)
+        self.rec = RecursiveArm(desc)
         self.n = desc.n
         if "point" not in environment:             # default: the plane through the TCP at q0
             q0 = desc.q0 if desc.q0 is not None else np.zeros(desc.n)
@@ -99,18 +104,45 @@ class TablePlant:
         na = self.arm.np
         return {p.name: q[na + i] for i, p in enumerate(self.env_params)}
 
-    def contact(self, theta, theta_dot, q, kin=None):
+    def _terms(self, theta, theta_dot, tau, q):
+        """Contact, TCP position and velocity, qdd, base wrench and kinetic energy at (theta, theta_dot, tau)."""
         p = q[:self.arm.np]
-        kin = kin or self.arm.kinematics(theta, p)
-        vel = kin.J6[0:3, :] @ theta_dot
-        return plane_contact(kin.p_ee, vel, self._env(q)), kin.p_ee, vel, kin
+        if self.dynamics == "expanded":
+            arm = self.arm
+            kin = arm.kinematics(theta, p)
+            vel = kin.J6[0:3, :] @ theta_dot
+            c = plane_contact(kin.p_ee, vel, self._env(q))
+            qdd = arm.forward_dynamics(theta, theta_dot, tau, p, c["wrench"], kin)
+            base = lambda: arm.rnea(theta, theta_dot, qdd, p, c["wrench"])[1]              # noqa: E731
+            ke = lambda: arm.kinetic_energy(theta, theta_dot, p, kin)                      # noqa: E731
+            return c, kin.p_ee, vel, qdd, base, ke
+        rec = self.rec
+        par = rec.unpack(p)
+        pose = rec.pose(theta, par)
+        V, _ = rec.velocities(theta, theta_dot, pose)
+        v, w = V[-1]
+        vel = pose.R[-1] @ (v + _cross(w, par["ee"]))
+        c = plane_contact(pose.p_ee, vel, self._env(q))
+        qdd = rec.aba(theta, theta_dot, tau, par, pose, c["wrench"])
+        base = lambda: rec.rnea_pass(theta, theta_dot, qdd, par, pose, wrench_ee=c["wrench"])[1]  # noqa: E731
+        ke = lambda: rec.kinetic_energy(theta, theta_dot, p)                                    # noqa: E731
+        return c, pose.p_ee, vel, qdd, base, ke
 
     def ode(self, x, tau, q):
         n = self.n
-        theta, theta_dot = x[:n], x[n:]
-        c, _, _, kin = self.contact(theta, theta_dot, q)
-        qdd = self.arm.forward_dynamics(theta, theta_dot, tau, q[:self.arm.np], c["wrench"], kin)
-        return ca.vertcat(theta_dot, qdd)
+        _, _, _, qdd, _, _ = self._terms(x[:n], x[n:], tau, q)
+        return ca.vertcat(x[n:], qdd)
+
+    def step_function(self, h: float, substeps: int) -> ca.Function:
+        """One macro step of ``substeps`` RK4 steps of ``h`` (tau held): (x, tau, q) -> x_next, an MX graph
+        that calls the compact ``rk4`` Function (what the FMU's doStep does; for the benchmark)."""
+        rk4 = self.functions()["rk4"]
+        n = self.n
+        x, tau, q = ca.MX.sym("x", 2 * n), ca.MX.sym("tau", n), ca.MX.sym("q", self.nq)
+        xn = x
+        for _ in range(int(substeps)):
+            xn = rk4(xn, tau, q, h)
+        return ca.Function("table_plant_step", [x, tau, q], [xn], ["x", "tau", "q"], ["x_next"])
 
     def functions(self) -> dict[str, ca.Function]:
         """``ode``, ``rk4`` (one classical RK4 step of length h) and ``outputs`` (``OUTPUTS``)."""
@@ -128,13 +160,10 @@ class TablePlant:
         rk4 = ca.Function("table_plant_rk4", [x, tau, q, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
                           ["x", "tau", "q", "h"], ["x_next"], {"cse": True})
         theta, theta_dot = x[:n], x[n:]
-        p = q[:self.arm.np]
-        c, pos, vel, kin = self.contact(theta, theta_dot, q)
-        qdd = self.arm.forward_dynamics(theta, theta_dot, tau, p, c["wrench"], kin)
-        _, base = self.arm.rnea(theta, theta_dot, qdd, p, c["wrench"])
+        c, pos, vel, _, base, ke = self._terms(theta, theta_dot, tau, q)
         outputs = ca.Function(
             "table_plant_outputs", [x, tau, q],
-            [theta, theta_dot, pos, vel, c["f"], c["force"], base, self.arm.kinetic_energy(theta, theta_dot, p, kin),
-             c["delta"]], ["x", "tau", "q"], self.OUTPUTS, {"cse": True})
+            [theta, theta_dot, pos, vel, c["f"], c["force"], base(), ke(), c["delta"]], ["x", "tau", "q"],
+            self.OUTPUTS, {"cse": True})
         self._functions = {"ode": ode, "rk4": rk4, "outputs": outputs}
         return self._functions

@@ -275,7 +275,7 @@ def _panda_rows(calls, repeats, workdir):
     (1 ms = 10 RK4 substeps of the forward dynamics with a spring-damper point contact on a plane at the EE),
     generated C of the recursive version and of the first, expanded-matrix version, and CasADi from Python."""
     from .controller.spatial import SpatialController, _panda_arm, example_inputs, panda_law_functions
-    from .plant.recursive import PLANE_PARAMETERS, RecursiveArm, plant_step_function
+    from .plant.table import TablePlant
     laws, args = panda_law_functions(), example_inputs()
     arm = _panda_arm()
     rows = {}
@@ -294,16 +294,17 @@ def _panda_rows(calls, repeats, workdir):
     q = np.asarray(arm.desc.q0, float) + 0.05
     x = np.r_[q, 0.1 * np.array([1.0, -0.5, 0.3, 0.8, -0.2, 0.4, -0.6])]
     tau = arm.functions()["g"](q, p).full().ravel()            # holds the arm against gravity
-    env = np.array([v for _, v, *_ in PLANE_PARAMETERS])
-    env[3] = arm.functions()["ee"](q, p)[0].full()[2, 0] + 0.002
-    step, step_old = plant_step_function(RecursiveArm(arm.desc)), plant_step_function(arm, name="panda_plane_step_old")
-    ref = np.array(step(x, tau, p, env)).ravel()
-    t_c, out = c_harness(step, [x, tau, p, env], max(calls // 50, 50), repeats, workdir / "panda_plant")
+    point = arm.functions()["ee"](q, p)[0].full().ravel() + np.array([0.0, 0.0, 0.002])
+    new, old = TablePlant(arm.desc, point=point), TablePlant(arm.desc, dynamics="expanded", point=point)
+    env = new.values
+    step, step_old = new.step_function(1e-4, 10), old.step_function(1e-4, 10)
+    ref = np.array(step(x, tau, env)).ravel()
+    t_c, out = c_harness(step, [x, tau, env], max(calls // 50, 50), repeats, workdir / "panda_plant")
     assert np.allclose(out, ref, rtol=1e-12, atol=1e-12)
-    t_old, out_old = c_harness(step_old, [x, tau, p, env], max(calls // 100, 20), repeats, workdir / "panda_plant_old")
+    t_old, out_old = c_harness(step_old, [x, tau, env], max(calls // 100, 20), repeats, workdir / "panda_plant_old")
     assert np.allclose(out_old, ref, rtol=1e-9, atol=1e-9)
     rows["Panda plant step 1 ms"] = {"C harness": t_c, "C expanded (old)": t_old,
-                                     "CasADi Python": _timeit(lambda: step(x, tau, p, env), max(calls // 200, 20),
+                                     "CasADi Python": _timeit(lambda: step(x, tau, env), max(calls // 200, 20),
                                                               repeats)}
     return rows
 

@@ -19,8 +19,8 @@ from helpers import rel
 
 from rnsfmu.controller.spatial import SpatialController, _panda_arm, spatial_controller_vector, sym_eig_jacobi
 from rnsfmu.plant import ArmModel, SpatialRNSModel, panda, paper_arm
-from rnsfmu.plant.recursive import (PLANE_PARAMETERS, RecursiveArm, dM_Al_T_times, plant_ode_function,
-                                    plant_step_function, rns_terms)
+from rnsfmu.plant.recursive import RecursiveArm, dM_Al_T_times, rns_terms
+from rnsfmu.plant.table import TablePlant
 
 TOL = 1e-9
 N_STATES = 30
@@ -144,23 +144,28 @@ def test_jacobi_round_robin():
 
 
 def test_plant_step_equals_expanded(record):
+    """The table plant (plane contact at the TCP, friction on in half the cases) by the ABA equals the expanded
+    matrices: ODE, one RK4 substep, outputs and a 1 ms step."""
     desc = panda()
-    arm, rec = ArmModel(desc), RecursiveArm(desc)
+    new, old = TablePlant(desc), TablePlant(desc, dynamics="expanded")
+    Fn, Fo = new.functions(), old.functions()
+    step_new, step_old = new.step_function(1e-4, 10), old.step_function(1e-4, 10)
+    arm = ArmModel(desc)
     p = arm.layout.values
-    env = np.array([v for _, v, *_ in PLANE_PARAMETERS])
     ee = arm.functions()["ee"]
-    new_ode, old_ode = plant_ode_function(rec), plant_ode_function(arm, "old_ode")
-    new_step, old_step = plant_step_function(rec), plant_step_function(arm, name="old_step")
     rng = np.random.default_rng(4)
-    worst = {"ode": 0.0, "1 ms step": 0.0}
+    worst = {"ode": 0.0, "outputs": 0.0, "1 ms step": 0.0}
     for i in range(10):
         q = desc.q0 + rng.normal(0, 0.3, desc.n)
         x = np.r_[q, rng.normal(0, 0.5, desc.n)]
         tau = rng.normal(0, 5, desc.n)
-        e = env.copy()
-        e[3] = ee(q, p)[0].full()[2, 0] + (0.002 if i % 2 else -0.002)        # in contact / free
-        e[6] = float(i % 4 < 2)
-        worst["ode"] = max(worst["ode"], rel(new_ode(x, tau, p, e).full(), old_ode(x, tau, p, e).full()))
-        worst["1 ms step"] = max(worst["1 ms step"], rel(new_step(x, tau, p, e).full(), old_step(x, tau, p, e).full()))
+        e = new.values.copy()
+        e[new.names.index("surface.point_z")] = ee(q, p)[0].full()[2, 0] + (0.002 if i % 2 else -0.002)
+        e[new.names.index("surface.unilateral")] = float(i % 4 < 2)
+        e[new.names.index("friction.on")] = float(i % 3 == 0)
+        worst["ode"] = max(worst["ode"], rel(Fn["ode"](x, tau, e).full(), Fo["ode"](x, tau, e).full()))
+        for a, b in zip(Fn["outputs"](x, tau, e), Fo["outputs"](x, tau, e)):
+            worst["outputs"] = max(worst["outputs"], rel(a.full(), b.full()) if np.abs(b.full()).max() > 0 else 0.0)
+        worst["1 ms step"] = max(worst["1 ms step"], rel(step_new(x, tau, e).full(), step_old(x, tau, e).full()))
     record("Panda plant (plane contact) recursive vs expanded", worst)
     assert max(worst.values()) < TOL, worst
