@@ -20,3 +20,14 @@ def record():
     def _record(title, values):
         print(f"\n[{title}] " + ", ".join(f"{k}: {v:.3g}" for k, v in values.items()))
     return _record
+
+
+def pytest_addoption(parser):
+    parser.addoption("--long", action="store_true", default=False,
+                     help="long mode: thousands of fuzzer sequences per FMU (tests/test_fuzz.py)")
+
+
+@pytest.fixture(scope="session")
+def long_mode(request) -> bool:
+    """True under ``pytest --long``."""
+    return bool(request.config.getoption("--long"))
