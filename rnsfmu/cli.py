@@ -34,19 +34,19 @@ DEFAULT_OUT = "results"
 # ------------------------------------------------------------------ engines
 
 def _reference_engine(scenario, out_dir=None, **opts):
-    from .refsim import run
-    return run(scenario, out_dir, **opts)
+    from .engines import run_reference
+    return run_reference(scenario, out_dir, **opts)
 
 
 def _fmpy_engine(scenario, out_dir=None, delay=False, progress=True):
     """The .ssp of the scenario on fmpy: Gauss-Seidel, or Jacobi with the one-sample delay."""
-    from .ssp import run_fmpy
+    from .engines import run_fmpy
     return run_fmpy(scenario, out_dir, delay=delay, progress=progress)
 
 
 def _libcosim_engine(scenario, out_dir=None, delay=True, progress=True):
     """The .ssp of the scenario on libcosim (Jacobi: always the one-sample delay)."""
-    from .ssp import run_libcosim
+    from .engines import run_libcosim
     return run_libcosim(scenario, out_dir, delay=True, progress=progress)
 
 
@@ -80,9 +80,10 @@ def _load(name, assignments, delay=False):
 
 def execute(scenario, engine: str, out_dir: Path, progress: bool = True, write: bool = True, delay: bool = False):
     """Run one scenario; write CSV + JSON. Returns (table, metrics, error message, seconds)."""
-    from .metrics import compute_metrics, write_json
+    from .engines import file_scenario, metrics as figures, to_table
+    from .metrics import write_json
     from .refsim import UnstableRun
-    from .ssp import SSPRunError, table as ssp_table
+    from .ssp import SSPRunError
     fn = ENGINES[engine]
     out_dir = Path(out_dir)
     is_file = isinstance(scenario, (str, Path))
@@ -96,13 +97,16 @@ def execute(scenario, engine: str, out_dir: Path, progress: bool = True, write: 
     except (UnstableRun, SSPRunError) as exc:
         partial = getattr(exc, "table", None)
         if partial is None and getattr(exc, "partial", None) is not None:
-            partial = ssp_table(exc.partial)
+            partial = to_table(exc.partial, None if is_file else scenario)
         if write and partial is not None:
             partial.write_csv(out_dir / f"{name}.csv")
         return partial, {}, str(exc), time.perf_counter() - t0
     seconds = time.perf_counter() - t0
-    metrics = compute_metrics(table) if is_file else compute_metrics(
-        table, kind=scenario.controller, half_cycle_time=scenario.half_cycle_time)
+    if is_file:
+        spatial = any(c.startswith("path.") for c in table.raw.columns)
+        metrics = figures(table, file_scenario(table.raw) if spatial else None)
+    else:
+        metrics = figures(table, scenario)
     if write:
         table.write_csv(out_dir / f"{name}.csv")
         write_json(metrics, out_dir / f"{name}.json")
@@ -159,7 +163,7 @@ def _add_report(p: argparse.ArgumentParser):
 def cmd_report(args) -> int:
     from .report import Run, format_table, plot_all
     from .scenarios import scenario_names
-    names = args.scenarios or scenario_names()
+    names = args.scenarios or scenario_names("planar")
     delay = args.delay or args.engine in ALWAYS_DELAYED
     scenarios = {n: _load(n, args.assignments, delay) for n in names}   # all errors before any run
     runs = {}
@@ -183,17 +187,60 @@ def _add_engine(p):
 def _add_build(p: argparse.ArgumentParser):
     p.add_argument("--out", type=Path, default=Path("build"),
                    help="build folder: the FMUs go to OUT/fmus, the scenarios' .ssp archives to OUT/ssp (default: build)")
+    arm = p.add_mutually_exclusive_group()
+    arm.add_argument("--arm", help="the FMUs of a known spatial arm (panda) and its scenarios' .ssp; "
+                                   "default: the planar FMUs of the paper's arm and its scenarios")
+    arm.add_argument("--urdf", type=Path, help="the FMUs of the serial chain --root .. --tip of this URDF file")
+    p.add_argument("--root", help="with --urdf: the chain's root (base) link")
+    p.add_argument("--tip", help="with --urdf: the chain's tip link (the TCP frame)")
+    p.add_argument("--q0", help="with --urdf: the start pose, comma-separated joint angles [rad] (default: zeros)")
+    p.add_argument("--name", help="with --urdf: the arm's name in the FMU names (default: the URDF robot's)")
+
+
+def _urdf_description(args):
+    import re
+    import numpy as np
+    from .plant.description import ArmDescription, from_urdf
+    if not (args.root and args.tip):
+        raise UsageError("--urdf needs --root LINK and --tip LINK")
+    desc = from_urdf(args.urdf, args.root, args.tip, name=args.name)
+    if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", desc.name):
+        raise UsageError(f"arm name {desc.name!r} cannot be part of an FMU name; give --name NAME "
+                         f"(letters, digits, '_')")
+    q0 = None
+    if args.q0:
+        try:
+            q0 = np.array([float(v) for v in args.q0.split(",")])
+        except ValueError:
+            raise UsageError(f"--q0 expects comma-separated numbers, got {args.q0!r}") from None
+    return ArmDescription(desc.name, desc.links, desc.joints, desc.base, desc.ee_xyz, desc.ee_rot, desc.gravity,
+                          q0=q0 if q0 is not None else np.zeros(desc.n))
 
 
 def cmd_build(args) -> int:
-    """Build the four FMUs (unchanged inputs are not rebuilt) and pack every scenario's .ssp with them."""
-    from .fmu.models import build_all
-    from .scenarios import scenario_names
-    from .ssp import build_ssp
+    """Build the FMUs (unchanged inputs are not rebuilt) and pack every scenario's .ssp with them."""
+    from .engines import pack
+    from .scenarios import load_scenario, scenario_names
     t0 = time.perf_counter()
     fmu_dir = args.out / "fmus"
-    paths = list(build_all(fmu_dir, progress=lambda name: print(f"building {name}", file=sys.stderr)).values())
-    paths += [build_ssp(name, fmu_dir, args.out / "ssp") for name in scenario_names()]
+
+    def say(name):
+        print(f"building {name}", file=sys.stderr)
+    paths = []
+    if args.urdf is not None or args.arm is not None:
+        from .fmu.spatial_models import build_arm
+        from .plant.arms import arm_description
+        desc = _urdf_description(args) if args.urdf is not None else arm_description(args.arm)
+        if desc.plane is not None:
+            raise UsageError(f"arm {desc.name!r} is planar: `rnsfmu build` without --arm builds its FMUs")
+        paths += list(build_arm(desc, fmu_dir, name=desc.name, progress=say).values())
+        if args.arm is not None:
+            names = [n for n in scenario_names("spatial") if load_scenario(n).arm == args.arm]
+            paths += [pack(load_scenario(n), fmu_dir, args.out / "ssp") for n in names]
+    else:
+        from .fmu.models import build_all
+        paths += list(build_all(fmu_dir, progress=say).values())
+        paths += [pack(load_scenario(n), fmu_dir, args.out / "ssp") for n in scenario_names("planar")]
     for path in paths:
         print(path)
     print(f"{len(paths)} files in {time.perf_counter() - t0:.1f} s", file=sys.stderr)

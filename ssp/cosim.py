@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runner import RawResult, SSPRunError, _feedthrough, check_timing, load
+from .runner import RawResult, SSPRunError, _feedthrough, _models, check_timing, load
 from .sspxml import SSPError
 
 NS_PER_S = 1_000_000_000
@@ -119,7 +119,8 @@ def simulate_libcosim(path, step=None, stop=None, progress=False, timeout: float
                 for v in c.model_description.modelVariables if v.causality == "parameter"}
         vals.update({b.name: float(b.value) for b in c.parameters})
         params[c.name] = vals
-    return RawResult(info.start_time + h * np.arange(N + 1), columns, data, params, "libcosim", wall * N / (N + 1))
+    return RawResult(info.start_time + h * np.arange(N + 1), columns, data, params, "libcosim", wall * N / (N + 1),
+                     _models(info))
 
 
 # --------------------------------------------------------------------------- child process

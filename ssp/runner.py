@@ -101,6 +101,7 @@ class RawResult:
     parameters: dict
     algorithm: str
     wall_time: float = 0.0
+    models: dict = field(default_factory=dict)     # component -> FMU model identifier
 
     @property
     def steps_per_second(self) -> float:
@@ -514,7 +515,7 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=Fals
             from types import SimpleNamespace
             data = rec.array()[:k]
             part = SimpleNamespace(time=t0 + h * np.arange(len(data)), columns=columns, data=data,
-                                   parameters=parameters)
+                                   parameters=parameters, models=_models(info))
             s.fail(what, st, t, k, part)
 
         for fn, c, vr, n, p, take, into, s, what in propagate:       # initialisation: data-flow order
@@ -549,7 +550,8 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=Fals
         wall = _time.perf_counter() - t_wall
         for s in slaves:
             s.call("fmi2Terminate", s.fmu.terminate)
-        return RawResult(t0 + h * np.arange(N + 1), columns, rec.array(), parameters, algorithm, wall)
+        return RawResult(t0 + h * np.arange(N + 1), columns, rec.array(), parameters, algorithm, wall,
+                         _models(info))
     finally:
         for s in slaves:
             try:
@@ -560,6 +562,10 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=Fals
             except Exception:  # noqa: BLE001
                 pass
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _models(info: SystemInfo) -> dict:
+    return {c.name: c.model_description.coSimulation.modelIdentifier for c in info.components}
 
 
 def _instantiate(slaves: list[_Slave], t0: float, t_end: float) -> dict:
