@@ -73,7 +73,10 @@ def table_plant_spec(plant: TablePlant, model_identifier: str) -> FmuSpec:
     t, h = ca.SX.sym("t"), ca.SX.sym("h")
     q = p[:nq]
     init = ca.Function("plant_init", [p], [ca.vertcat(p[nq:nq + 2 * n], ca.DM.zeros(n))], ["p"], ["x0"])
-    step = ca.Function("plant_step", [x, u, p, t, h], [ca.vertcat(f["rk4"](x[:2 * n], u, q, h), u)],
+    # the step stays an MX graph: it calls the plant's compact rk4/ODE Functions instead of inlining them
+    xm, um, pm = ca.MX.sym("x", 3 * n), ca.MX.sym("u", n), ca.MX.sym("p", len(params))
+    tm, hm = ca.MX.sym("t"), ca.MX.sym("h")
+    step = ca.Function("plant_step", [xm, um, pm, tm, hm], [ca.vertcat(f["rk4"](xm[:2 * n], um, pm[:nq], hm), um)],
                        ["x", "u", "p", "t", "h"], ["x_next"])
     y = f["outputs"](x[:2 * n], x[2 * n:], q)
     output = ca.Function("plant_output", [x, u, p, t], [ca.vertcat(*y)], ["x", "u", "p", "t"], ["y"])

@@ -153,12 +153,15 @@ class TablePlant:
         q, h = ca.SX.sym("q", self.nq), ca.SX.sym("h")
         ode = ca.Function("table_plant_ode", [x, tau, q], [self.ode(x, tau, q)], ["x", "tau", "q"], ["x_dot"],
                           {"cse": True})
-        k1 = ode(x, tau, q)
-        k2 = ode(x + h / 2 * k1, tau, q)
-        k3 = ode(x + h / 2 * k2, tau, q)
-        k4 = ode(x + h * k3, tau, q)
-        rk4 = ca.Function("table_plant_rk4", [x, tau, q, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
-                          ["x", "tau", "q", "h"], ["x_next"], {"cse": True})
+        # RK4 as an MX graph calling the compact SX ODE four times: the generated C keeps one copy of the
+        # dynamics (about 2x faster than the four copies inlined into one SX function, measured)
+        X, T, Q, H = ca.MX.sym("x", 2 * n), ca.MX.sym("tau", n), ca.MX.sym("q", self.nq), ca.MX.sym("h")
+        k1 = ode(X, T, Q)
+        k2 = ode(X + H / 2 * k1, T, Q)
+        k3 = ode(X + H / 2 * k2, T, Q)
+        k4 = ode(X + H * k3, T, Q)
+        rk4 = ca.Function("table_plant_rk4", [X, T, Q, H], [X + H / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
+                          ["x", "tau", "q", "h"], ["x_next"])
         theta, theta_dot = x[:n], x[n:]
         c, pos, vel, _, base, ke = self._terms(theta, theta_dot, tau, q)
         outputs = ca.Function(

@@ -317,7 +317,7 @@ def study_child(engine: str, ssp_path: str) -> None:
     import resource
     from .refsim import simulate
     from .scenarios import load_scenario
-    from .ssp import run_ssp, run_ssp_libcosim
+    from .engines import run_ssp, run_ssp_libcosim
     from fmpy.ssp.simulation import simulate_ssp
     runs = {
         "reference": lambda: simulate(load_scenario("study1-rns"), progress=False),
@@ -377,6 +377,21 @@ def _study_rows(ssp_path, repeats, engines):
     return rows
 
 
+PANDA_STUDY_TARGET = 10.0      # x real time, panda-rns through the fmpy runner (Gauss-Seidel)
+
+
+def _panda_study_rows(fmu_dir, work, repeats):
+    """panda-rns (15 s, 15000 steps of 3 FMUs, 7 joints) through the fmpy runner, as the study1-rns rows."""
+    from .engines import build_fmus, pack
+    from .scenarios import load_scenario
+    s = load_scenario("panda-rns")
+    path = pack(s, build_fmus(s, fmu_dir), work / "ssp")
+    rows = _study_rows(path, repeats, ["fmpy-gs", "libcosim"])
+    for r in rows.values():
+        r["steps"], r["seconds"] = s.n_samples, s.stop_time
+    return rows
+
+
 def run_bench(quick=False, json_path=None, engines=None, fmu_dir=None, out=sys.stdout) -> dict:
     """Run every row and print the table; returns the numbers (also written to ``json_path``)."""
     from .fmu.models import build_all
@@ -396,12 +411,29 @@ def run_bench(quick=False, json_path=None, engines=None, fmu_dir=None, out=sys.s
         from .ssp import build_ssp
         ssp_path = build_ssp("study1-rns", fmu_dir, work / "ssp")
         result["study"] = _study_rows(ssp_path, 1 if quick else 3, engines)
+        result["panda_study"] = _panda_study_rows(fmu_dir, work, 1 if quick else 3)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print_table(result, out)
     if json_path:
         Path(json_path).write_text(json.dumps(result, indent=2))
     return result
+
+
+def _study_lines(w, rows):
+    for engine, r in rows.items():
+        if r["error"] or not r["walls"]:
+            w(f"{engine:<26}  failed: {r['error']}\n")
+            continue
+        steps, secs = r.get("steps", 6000), r.get("seconds", 6.0)
+        med, spread = _stats(r["walls"])
+        line = f"{engine:<26}{med:>8.3f}{spread:>7.0%}{steps / med:>9.0f}{secs / med:>7.1f}"
+        if r.get("stepping"):
+            st = _stats(r["stepping"])[0]
+            line += f"{st:>12.3f}{steps / st:>9.0f}{secs / st:>7.1f}"
+        else:
+            line += f"{'':>12}{'':>9}{'':>7}"
+        w(line + f"{(r['maxrss_kb'] or 0) / 1024:>8.0f}\n")
 
 
 def print_table(result, out=sys.stdout):
@@ -430,17 +462,15 @@ def print_table(result, out=sys.stdout):
             row = ""
     w(f"\n{'study1-rns (6 s, 6000 steps)':<26}{'wall s':>8}{'spread':>8}{'steps/s':>9}{'x RT':>7}"
       f"{'stepping s':>12}{'steps/s':>9}{'x RT':>7}{'RSS MB':>8}\n")
-    for engine, r in result.get("study", {}).items():
-        if r["error"] or not r["walls"]:
-            w(f"{engine:<26}  failed: {r['error']}\n")
-            continue
-        med, spread = _stats(r["walls"])
-        line = f"{engine:<26}{med:>8.3f}{spread:>7.0%}{6000 / med:>9.0f}{6.0 / med:>7.1f}"
-        if r.get("stepping"):
-            st = _stats(r["stepping"])[0]
-            line += f"{st:>12.3f}{6000 / st:>9.0f}{6.0 / st:>7.1f}"
-        else:
-            line += f"{'':>12}{'':>9}{'':>7}"
-        w(line + f"{(r['maxrss_kb'] or 0) / 1024:>8.0f}\n")
+    _study_lines(w, result.get("study", {}))
+    if result.get("panda_study"):
+        w(f"\n{'panda-rns (15 s, 15000 steps)':<26}{'wall s':>8}{'spread':>8}{'steps/s':>9}{'x RT':>7}"
+          f"{'stepping s':>12}{'steps/s':>9}{'x RT':>7}{'RSS MB':>8}\n")
+        _study_lines(w, result["panda_study"])
+        gs = result["panda_study"].get("fmpy-gs", {})
+        if gs.get("walls"):
+            rt = gs["seconds"] / _stats(gs["walls"])[0]
+            w(f"target: fmpy-gs >= {PANDA_STUDY_TARGET:g}x real time (whole run): "
+              f"{'met' if rt >= PANDA_STUDY_TARGET else 'MISSED'} ({rt:.1f}x)\n")
     w("wall: loading, instantiating and stepping, in a child process (imports excluded); stepping: the "
       "master's stepping loop alone.\n")
