@@ -26,6 +26,14 @@ m0 g; 2 zero.
 OS-C: F_ref = M_e (t alpha + t_dot v) + C_e + G_e - f_ref n_out, tau = J^T F_ref
   + (I - J^T J_M#^T)(-M k_null theta_dot), M_e = (J M^-1 J^T)^-1, C_e = M_e (J M^-1 c -
   Jdot theta_dot), G_e = M_e J M^-1 g, J_M# = M^-1 J^T M_e.
+
+Singularity robustness (docs/conventions.md, "Damped inverses"): every 2x2 inverse that loses rank with J --
+(J M^-1 J^T)^-1 (OS-C's M_e), (M_Al M_Al^T)^-1 (M_Al^+ and (21)) and (M_Al M_l^-1 M_Al^T)^-1 ((24)) -- is
+(A + lambda^2 I)^-1 with lambda^2 = damping.max a_max (1 - (s / damping.threshold)^2) for s < damping.threshold
+and exactly 0 otherwise (s = a_min / a_max = 1 / cond A), so the law is the undamped one, bit for bit, away from
+singularities (the studies: s >= 0.015) and finite at them (the stretched arm theta = 0). The consistent-F_B
+solve (I - Lambda Gamma) stays regular at the singular poses and needs no damping. Outputs ``damping_active``
+(0/1) and ``damping_factor`` (the largest 1 - (s / threshold)^2 among the inverses that act, 0 .. 1).
 """
 from __future__ import annotations
 
@@ -42,7 +50,16 @@ from .task import feedback, task_frame
 KINDS = ("rns", "os")
 FB_MODES = {"consistent": 0, "delayed": 1, "zero": 2}
 INPUTS = ["theta", "theta_dot", "f_meas", "x_des", "v_des", "a_des", "f_des", "base_force", "c", "p"]
-OUTPUTS = ["tau", "cond_mobility", "cond_coupling", "kinetic_energy", "x", "v", "force_error", "F_B"]
+OUTPUTS = ["tau", "cond_mobility", "cond_coupling", "kinetic_energy", "x", "v", "force_error", "damping_active",
+           "damping_factor", "F_B"]
+
+# Singularity-robust inverses (docs/conventions.md, "Damped inverses"): a 2x2 matrix A = J M^-1 J^T (OS-C) or
+# M_Al M_Al^T, M_Al M_l^-1 M_Al^T (RNS-C) is inverted as (A + lambda^2 I)^-1 with
+#   lambda^2 = damping.max * a_max * (1 - (s / damping.threshold)^2)  for s < damping.threshold, else exactly 0,
+# s = a_min / a_max its eigenvalue ratio (1 / cond). The paper's studies reach cond <= 9.4 and <= 68 (s >= 0.015).
+DAMPING_THRESHOLD = 1.0e-3
+DAMPING_MAX = 1.0e-3
+COND_MAX = 1.0e16     # the cond_* diagnostics at (numerically) singular configurations
 
 
 def controller_parameters(kind: str, centre=(1.41421356, 1.91421356), radius=0.5, convex=False,
@@ -69,6 +86,14 @@ def controller_parameters(kind: str, centre=(1.41421356, 1.91421356), radius=0.5
                                                  "M_Al^+", "Boolean"),
         ]
     params += [
+        Parameter("damping.threshold", DAMPING_THRESHOLD, "1",
+                  "eigenvalue ratio (1/cond) of an inverted 2x2 matrix (J M^-1 J^T; M_Al M_Al^T, M_Al M_l^-1 "
+                  "M_Al^T) below which its damped inverse acts; 0: never", min=0.0, max=1.0),
+        Parameter("damping.max", DAMPING_MAX, "1",
+                  "damping lambda^2 at the singularity, relative to the matrix's largest eigenvalue", min=0.0,
+                  max=1.0),
+    ]
+    params += [
         Parameter("surface.centre_x", centre[0], "m", "centre of the circular surface, world x"),
         Parameter("surface.centre_z", centre[1], "m", "centre of the circular surface, world z"),
         Parameter("surface.radius", radius, "m", "radius of the circular surface", min=POSITIVE_LENGTH),
@@ -79,17 +104,40 @@ def controller_parameters(kind: str, centre=(1.41421356, 1.91421356), radius=0.5
     return params
 
 
-def _cond_spd2(A):
-    """Condition number of a symmetric positive definite 2x2 matrix, in closed form."""
+def _eig_spd2(A):
+    """(largest, smallest) eigenvalue of a symmetric positive semi-definite 2x2 matrix, in closed form."""
     tr = A[0, 0] + A[1, 1]
     det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
     disc = ca.sqrt(ca.fmax(tr ** 2 / 4 - det, 0))
-    return (tr / 2 + disc) / (tr / 2 - disc)
+    return tr / 2 + disc, tr / 2 - disc, det
+
+
+def _cond_spd2(A):
+    """Condition number of a symmetric positive definite 2x2 matrix, in closed form (COND_MAX when singular)."""
+    hi, lo, _ = _eig_spd2(A)
+    return ca.if_else(lo * COND_MAX > hi, hi / lo, COND_MAX)
 
 
 def _inv2(A):
     det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
     return ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
+
+
+def _damping(A, threshold, lam_max):
+    """(lambda^2, factor) of the damped inverse of the SPD 2x2 ``A``: factor = 1 - (s / threshold)^2 for
+    s = a_min / a_max < threshold (s from det / a_max^2, free of the cancellation in a_max - disc), else exactly
+    0; lambda^2 = lam_max * a_max * factor (unit-free through the ratio)."""
+    hi, _, det = _eig_spd2(A)
+    s = ca.fmax(det, 0) / hi ** 2
+    active = ca.logic_and(threshold > 0, s < threshold)
+    factor = ca.if_else(active, 1 - (s / threshold) ** 2, 0)
+    return ca.if_else(active, lam_max * hi * factor, 0), factor
+
+
+def _damped_inv2(A, threshold, lam_max):
+    """(A + lambda^2 I)^-1 and the damping factor; bit-identical to ``_inv2(A)`` when the damping is off."""
+    lam2, factor = _damping(A, threshold, lam_max)
+    return _inv2(A + lam2 * ca.DM.eye(2)), factor
 
 
 class Controller:
@@ -144,15 +192,17 @@ class Controller:
             "x": frame["x"], "v": frame["v"], "force_error": f_des - f_meas,
         }
         if self.kind == "os":
-            tau, F_B = self._os(th, thd, p, kin, J, M, Minv_JT, mobility, V_dot_ref, f_ref, frame, cp)
+            tau, F_B, factor = self._os(th, thd, p, kin, J, M, Minv_JT, mobility, V_dot_ref, f_ref, frame, cp)
         else:
-            tau, F_B = self._rns(thd, t, p_t, V_dot_ref, f_ref, f_meas, frame, alpha, base_force, cp)
+            tau, F_B, factor = self._rns(thd, t, p_t, V_dot_ref, f_ref, f_meas, frame, alpha, base_force, cp)
+        diagnostics["damping_active"] = ca.if_else(factor > 0, 1, 0)
+        diagnostics["damping_factor"] = factor
         outs = [tau] + [diagnostics[k] for k in OUTPUTS[1:-1]] + [F_B]
         return ca.Function(f"{self.kind}_controller", args, outs, INPUTS, OUTPUTS)
 
     def _os(self, th, thd, p, kin, J, M, Minv_JT, mobility, V_dot_ref, f_ref, frame, cp):
         arm = self.arm
-        M_e = _inv2(mobility)
+        M_e, factor = _damped_inv2(mobility, cp["damping.threshold"], cp["damping.max"])
         c = arm.coriolis(th, thd, p)
         g = arm.gravity_vector(th, p, kin)
         Jdot_qd = arm.jdot_qd(th, thd, p, kin)[list(arm.desc.plane)]
@@ -162,18 +212,24 @@ class Controller:
         J_M = Minv_JT @ M_e                                   # inertia-weighted inverse J_M#
         n = arm.n
         tau = J.T @ F_ref + (ca.DM.eye(n) - J.T @ J_M.T) @ (-M @ (cp["k_null"] * thd))
-        return tau, ca.DM.zeros(2)
+        return tau, ca.DM.zeros(2), factor
 
     def _rns(self, thd, t, p_t, V_dot_ref, f_ref, f_meas, frame, alpha, base_force, cp):
         n = self.arm.n
         M_A, M_Al, M_l, T, J_B = t["M_A"], t["M_Al"], t["M_l"], t["T"], t["J_B"]
-        pinv = M_Al.T @ _inv2(M_Al @ M_Al.T)
+        eps, lam = cp["damping.threshold"], cp["damping.max"]
+        A_inv, factor_A = _damped_inv2(M_Al @ M_Al.T, eps, lam)     # damped (M_Al M_Al^T)^-1
+        pinv = M_Al.T @ A_inv
         Ml_inv_AlT = ca.solve(M_l, M_Al.T)
-        dyn_inv = Ml_inv_AlT @ _inv2(M_Al @ Ml_inv_AlT)       # (24)
-        G_inv = ca.if_else(cp["dyn_consistent"] > 0.5, dyn_inv, pinv)
+        B_inv, factor_B = _damped_inv2(M_Al @ Ml_inv_AlT, eps, lam)
+        dyn_inv = Ml_inv_AlT @ B_inv                           # (24)
+        dyn = cp["dyn_consistent"] > 0.5
+        G_inv = ca.if_else(dyn, dyn_inv, pinv)
+        # the damping of the inverses that act: G_inv's, and M_Al^+'s in (21) when k_rl != 0
+        factor = ca.if_else(dyn, ca.fmax(factor_B, ca.if_else(cp["k_rl"] != 0, factor_A, 0)), factor_A)
         P_null = ca.DM.eye(n) - G_inv @ M_Al
         # null-space accelerations: (23) damping, (21) reactionless integrability (uses M_Al^+)
-        thdd_RL = (ca.DM.eye(n) - pinv @ M_Al) @ t["dM_Al"].T @ _inv2(M_Al @ M_Al.T) @ M_Al @ thd
+        thdd_RL = (ca.DM.eye(n) - pinv @ M_Al) @ t["dM_Al"].T @ A_inv @ M_Al @ thd
         thdd_n = P_null @ (-cp["k_null"] * thd) + cp["k_rl"] * thdd_RL
         motion = ca.if_else(cp["printed_33"] > 0.5, frame["t"] * alpha, V_dot_ref)
         f_A = f_ref * frame["n_out"]
@@ -192,7 +248,7 @@ class Controller:
         mode = cp["fb_mode"]
         F_B = ca.if_else(mode < 0.5, F_cons, ca.if_else(mode < 1.5, F_del, ca.DM.zeros(2)))
         tau = tau0 + Gamma @ F_B
-        return tau, F_B
+        return tau, F_B, factor
 
 
 def build_controller(arm: ArmModel, kind: str) -> ca.Function:

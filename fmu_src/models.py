@@ -77,7 +77,8 @@ def plant_spec(plant: PlantSystem | None = None, model_identifier="rnsfmu_plant"
                    init, step, output, substep_parameter="substep")
 
 
-CONTROLLER_TUNABLE = ("kp", "kd", "kf", "k_null", "k_rl", "fb_mode", "printed_33", "dyn_consistent")
+CONTROLLER_TUNABLE = ("kp", "kd", "kf", "k_null", "k_rl", "fb_mode", "printed_33", "dyn_consistent",
+                      "damping.threshold", "damping.max")
 
 
 def controller_spec(kind: str, plant: PlantSystem | None = None, model_identifier=None) -> FmuSpec:
@@ -104,7 +105,11 @@ def controller_spec(kind: str, plant: PlantSystem | None = None, model_identifie
                   Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm (model)"),
                   Variable("x", 0.0, "m", "measured arc length along the surface"),
                   Variable("v", 0.0, "m/s", "measured tangential velocity"),
-                  Variable("force_error", 0.0, "N", "f_des - f_meas")]
+                  Variable("force_error", 0.0, "N", "f_des - f_meas"),
+                  Variable("damping_active", 0.0, "1", "1 when a damped (singularity-robust) inverse acts, "
+                           "i.e. an inverted 2x2 matrix has eigenvalue ratio < damping.threshold; else 0"),
+                  Variable("damping_factor", 0.0, "1", "1 - (s / damping.threshold)^2 of the most damped "
+                           "inverse (s its eigenvalue ratio): 0 undamped .. 1 singular")]
                + _plane_vars("F_B", axes, "base constraint force used by the law (zero for OS-C)", "N"))
     nc = len(ctrl.params)
     x = ca.SX.sym("x", 0)

@@ -4,7 +4,8 @@ Written on purpose independently of the CasADi code (its own planar kinematics a
 Kane-form dynamics for links whose CoM lies on the link axis), for two uses: the
 benchmark's "numpy" row, and a cross-check of the CasADi laws (tests/test_numpy_laws.py).
 Only the default reading is implemented (M_Al^+, printed_33 = tilde_without_base = 0);
-F_B consistent, delayed or zero, and the null-space terms (21), (23) and (6) are.
+F_B consistent, delayed or zero, and the null-space terms (21), (23) and (6) are, and so are the damped
+(singularity-robust) inverses of J M^-1 J^T and M_Al M_Al^T (``damping``: threshold, max).
 """
 from __future__ import annotations
 
@@ -69,11 +70,22 @@ def task(ee, ee_vel, centre, radius, origin_angle, convex):
     return t, -s * u, radius * phi, v, -u * v ** 2 / rho
 
 
-def law(kind, arm: PlanarArm, theta, theta_dot, f_meas, x_des, v_des, a_des, f_des, base_force, gains, surface):
+def damped_inv(A, threshold, lam_max):
+    """(A + lambda^2 I)^-1 of a 2x2 SPD matrix: lambda^2 = lam_max a_max (1 - (s / threshold)^2) when its
+    eigenvalue ratio s = a_min / a_max is below ``threshold``, else 0 (docs/conventions.md)."""
+    tr, det = A[0, 0] + A[1, 1], A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    hi = tr / 2 + np.sqrt(max(tr ** 2 / 4 - det, 0.0))
+    s = max(det, 0.0) / hi ** 2
+    lam2 = lam_max * hi * (1 - (s / threshold) ** 2) if 0 < threshold and s < threshold else 0.0
+    return np.linalg.inv(A + lam2 * np.eye(2))
+
+
+def law(kind, arm: PlanarArm, theta, theta_dot, f_meas, x_des, v_des, a_des, f_des, base_force, gains, surface,
+        damping=(1.0e-3, 1.0e-3)):
     """Torque of RNS-C (``kind='rns'``) or OS-C (``'os'``); gravity off, as in the study.
 
     ``gains``: kp, kd, kf, k_null, k_rl, fb_mode (0 consistent, 1 delayed, 2 zero);
-    ``surface``: centre (2,), radius, origin_angle, convex.
+    ``surface``: centre (2,), radius, origin_angle, convex; ``damping``: (damping.threshold, damping.max).
     """
     T = arm.terms(theta, theta_dot)
     J = T["J"]
@@ -85,13 +97,13 @@ def law(kind, arm: PlanarArm, theta, theta_dot, f_meas, x_des, v_des, a_des, f_d
     n = arm.n
     if kind == "os":
         Minv = np.linalg.inv(T["M"])
-        Me = np.linalg.inv(J @ Minv @ J.T)
+        Me = damped_inv(J @ Minv @ J.T, *damping)
         Ce = Me @ (J @ Minv @ T["c"] - T["Jd_qd"])
         F = Me @ Vref + Ce - f_ref * n_out
         JM = Minv @ J.T @ Me
         return J.T @ F + (np.eye(n) - J.T @ JM.T) @ (-T["M"] @ (gains["k_null"] * theta_dot))
     M_A, M_Al, M_l = T["M_A"], T["M_Al"], T["M_l"]
-    A_inv = np.linalg.inv(M_Al @ M_Al.T)
+    A_inv = damped_inv(M_Al @ M_Al.T, *damping)
     pinv = M_Al.T @ A_inv
     P = np.eye(n) - pinv @ M_Al
     thdd_rl = P @ T["dM_Al"].T @ A_inv @ M_Al @ theta_dot

@@ -53,11 +53,9 @@ def parameter_values(scenario) -> dict[str, dict[str, float]]:
     plant["substep"] = float(s.substep)
     controller = dict(zip(s.controller_names, map(float, s.c)))
     controller.update(zip(s.plant_names[:s.arm_np], map(float, s.p)))
-    # Start values of the measured state (inputs; SSP and libcosim allow bindings on inputs): a master that
-    # evaluates the controller before the plant's outputs arrive (libcosim's first initialisation
-    # iteration) would otherwise see the inputs' start value theta = 0, the singular stretched arm.
-    controller.update({f"theta[{k + 1}]": float(v) for k, v in enumerate(s.theta0)})
-    controller.update({f"theta_dot[{k + 1}]": float(v) for k, v in enumerate(s.theta_dot0)})
+    # No start values for the controller's inputs: they come from the connections (FMI/SSP importers need not
+    # honour start values of inputs), and the law is finite at any input, the stretched arm theta = 0 included
+    # (damped inverses, controller/laws.py).
     trajectory = dict(zip(s.trajectory_names, map(float, s.w)))
     assert len(plant) == len(s.plant_names) + 2 * n + 1
     return {"trajectory": trajectory, "controller": controller, "plant": plant}

@@ -20,7 +20,7 @@ from rnsfmu.scenarios import load_scenario, scenario_names
 from rnsfmu.ssp import SSPError, SSPRunError, build_ssp, run_ssp, run_ssp_libcosim
 from rnsfmu.ssp import runner, sspxml, study
 
-SCENARIOS = scenario_names()
+SCENARIOS = scenario_names("planar")       # the spatial scenarios have their own system (rnsfmu.spatial_study)
 TOL = 1e-9
 
 
@@ -133,26 +133,6 @@ def test_libcosim_equals_reference_with_delay(ssp_dir, fmu_dir, name):
     assert not _controller_starts_singular(fmu_dir), "controller FMU inputs must start at a regular configuration"
     t = run_ssp_libcosim(ssp_dir / f"{name}.ssp")
     assert_agrees(t, reference(name, True), f"{name} libcosim")
-
-
-def test_fmpy_simulate_ssp_with_explicit_parameter_set(ssp_dir):
-    """fmpy's own simulate_ssp: ignores the bindings (so they are passed as a parameter set named
-    'component.parameter'), starts EVERY connector at 0.0 and sets it on the inputs before the first step
-    (no propagation of initial outputs), then steps all components (Jacobi). The controller therefore sees
-    theta = 0, the singular stretched arm, at t = 0: its law is non-finite and the FMU returns fmi2Error."""
-    from fmpy.fmi1 import FMICallException
-    from fmpy.ssp.simulation import simulate_ssp
-    from fmpy.ssp.ssd import Parameter, ParameterSet
-    path = ssp_dir / "study1-rns.ssp"
-    with tempfile.TemporaryDirectory() as tmp:
-        info = runner.load(path, tmp)
-    ps = ParameterSet(name="explicit")
-    for c in info.components:
-        for b in c.parameters:
-            # typed values: fmpy's set_value turns the *string* 'false' into True (value != 0.0)
-            ps.parameters.append(Parameter(name=f"{c.name}.{b.name}", type=b.type, value=b.value))
-    with pytest.raises(FMICallException, match="fmi2GetReal failed with status 3"):
-        simulate_ssp(str(path), stop_time=0.01, step_size=1e-3, parameter_set=ps)
 
 
 # --------------------------------------------------------------------------- bad input
