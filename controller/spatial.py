@@ -84,7 +84,8 @@ from ..plant.parameters import Parameter, override
 KINDS = ("rns", "os")
 FB_MODES = {"consistent": 0, "delayed": 1, "zero": 2}
 INPUTS = ["theta", "theta_dot", "w_meas", "V_dot_ref", "w_ref", "base_wrench", "c", "p"]
-OUTPUTS = ["tau", "cond_mobility", "kinetic_energy", "F_B"]
+OUTPUTS = ["tau", "cond_mobility", "kinetic_energy", "F_B", "damping_factor"]
+COND_CAP = 1e16         # cond_mobility of a (numerically) singular mobility tensor
 JACOBI_SWEEPS = 8
 LAW_SWEEPS = 5          # the laws' cond_mobility: converged to round-off after 5 round-robin sweeps on the Panda
 
@@ -92,15 +93,53 @@ LAW_SWEEPS = 5          # the laws' cond_mobility: converged to round-off after 
 def spatial_controller_parameters() -> list[Parameter]:
     """The controller parameters of both spatial laws, in the order of the vector ``c``."""
     return [
-        Parameter("k_null", 0.0, "1/s", "null-space joint damping K = k_null I: (23) for RNS-C, (6) for OS-C"),
-        Parameter("k_rl", 0.0, "1", "RNS-C: gain of the reactionless integrability acceleration (21); 1 = on"),
+        Parameter("k_null", 0.0, "1/s", "null-space joint damping K = k_null I: (23) for RNS-C, (6) for OS-C",
+                  min=0.0),
+        Parameter("k_rl", 0.0, "1", "RNS-C: gain of the reactionless integrability acceleration (21); 1 = on",
+                  min=0.0),
         Parameter("fb_mode", 0.0, "", "RNS-C F_B: 0 consistent (Lagrange multiplier under this torque), "
-                                      "1 delayed (measured base wrench), 2 zero", "Integer"),
+                                      "1 delayed (measured base wrench), 2 zero", "Integer", min=0, max=2),
         Parameter("tilde_without_base", 0.0, "", "RNS-C: 1 reads the tilde matrices of (34) without the base's "
                                                  "mass (m0 = 0, I0 kept)", "Boolean"),
         Parameter("dyn_consistent", 0.0, "", "RNS-C: 1 uses the dynamically consistent inverse (24) in place "
                                              "of M_Al^+", "Boolean"),
+        Parameter("damping.threshold", DAMPING_THRESHOLD, "1", "damped inverses act when the mobility tensor's "
+                  "eigenvalue ratio falls below this (0: never)", min=0.0, max=1.0),
+        Parameter("damping.max", DAMPING_MAX, "1", "largest damping lambda^2, relative to each matrix's scale",
+                  min=0.0, max=1.0),
     ]
+
+
+# Damped inverses near singular configurations (docs/conventions.md): the 6x6 mobility tensor mixes units
+# (1/kg, 1/(kg m), 1/(kg m^2)), so its eigenvalue ratio is that of SI units; the Panda study stays above 2e-4.
+DAMPING_THRESHOLD = 1e-7
+DAMPING_MAX = 1e-3
+
+
+def damping(A, cp, sweeps: int = LAW_SWEEPS):
+    """(cond, factor, lambda^2 of A) for the symmetric positive semi-definite mobility tensor A.
+
+    s = lambda_min / lambda_max (Jacobi eigenvalues); factor = 1 - (s / threshold)^2 when s < threshold, else
+    exactly 0; lambda^2 = damping.max * lambda_max * factor. cond = 1 / s, capped at COND_CAP."""
+    lam = sym_eig_jacobi(A, sweeps)
+    hi, lo = lam[0], lam[0]
+    for x in lam[1:]:
+        hi, lo = ca.fmax(hi, x), ca.fmin(lo, x)
+    ratio = ca.fmax(lo, 0) / ca.fmax(hi, 1e-300)
+    eps = cp["damping.threshold"]
+    factor = ca.if_else(ratio < eps, 1 - (ratio / ca.fmax(eps, 1e-300)) ** 2, 0)
+    cond = ca.if_else(ratio > 1 / COND_CAP, hi / ca.fmax(lo, 1e-300), COND_CAP)
+    return cond, factor, cp["damping.max"] * hi * factor
+
+
+def _trace_scale(A):
+    """trace(A) / n: the scale of a damping added to A (between lambda_max / n and lambda_max)."""
+    return sum(A[i, i] for i in range(A.shape[0])) / A.shape[0]
+
+
+def damped_right_inverse(A, B, lam2):
+    """A^T (A A^T + lam2 I)^-1 B: the damped least-squares solution of A X = B (any shape, lam2 > 0)."""
+    return A.T @ chol_solve_fast(A @ A.T + lam2 * ca.DM.eye(A.shape[0]), B)
 
 
 def spatial_controller_vector(**overrides) -> np.ndarray:
@@ -391,14 +430,14 @@ class SpatialController:
         args = self.symbols()
         th, thd, w_meas, V_dot_ref, w_ref, base_wrench, c, p = args
         suffix = "_expanded" if self.expanded else ""
-        tau, cond, ke, F_B = self.expressions(*args)
+        outs = self.expressions(*args)
         # cse: the model's expressions share many identical sub-graphs; merging them is exact
-        return ca.Function(f"{self.kind}_spatial_controller{suffix}", args, [tau, cond, ke, F_B], INPUTS, OUTPUTS,
+        return ca.Function(f"{self.kind}_spatial_controller{suffix}", args, list(outs), INPUTS, OUTPUTS,
                            {"cse": True})
 
     def expressions(self, th, thd, w_meas, V_dot_ref, w_ref, base_wrench, c, p, gravity_weight=None,
                     posture_acc=None):
-        """(tau, cond_mobility, kinetic_energy, F_B) as expressions of the law's inputs (``INPUTS``).
+        """(tau, cond_mobility, kinetic_energy, F_B, damping_factor) as expressions of the law's inputs (``INPUTS``).
 
         OS-C only (ignored by RNS-C, which prescribes the whole joint acceleration): ``gravity_weight`` g_w
         and ``posture_acc`` a_p add the null-space torque N^T (g_w g + M a_p), N^T = I - J^T J_M#^T: g_w = 1
@@ -410,10 +449,11 @@ class SpatialController:
             if self.expanded:
                 if gravity_weight is not None or posture_acc is not None:
                     raise DescriptionError("the expanded OS-C has no null-space torque terms")
-                return self._os_expanded(th, thd, w_ref, V_dot_ref, cp, p)
+                return (*self._os_expanded(th, thd, w_ref, V_dot_ref, cp, p), ca.SX(0))
             return self._os(th, thd, w_ref, V_dot_ref, cp, p, gravity_weight, posture_acc)
-        law = self._rns_expanded if self.expanded else self._rns
-        return law(th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p)
+        if self.expanded:
+            return (*self._rns_expanded(th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p), ca.SX(0))
+        return self._rns(th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p)
 
     # ----------------------------------------------------------------- OS-C (recursive dynamics)
     def _os(self, th, thd, w_ref, V_dot_ref, cp, p, gravity_weight=None, posture_acc=None):
@@ -431,6 +471,8 @@ class SpatialController:
         L = cholesky(M)
         Y = tri_solve(L, J.T)
         mobility = _gram(Y)
+        cond, factor, lam2 = damping(mobility, cp)
+        mobility_d = mobility + lam2 * ca.DM.eye(6)             # lam2 = 0 exactly away from singularities
         k = cp["k_null"]
         Mqd = M @ thd
         z = V_dot_ref + Y.T @ tri_solve(L, b) - Jdqd + k * (J @ thd)
@@ -441,9 +483,9 @@ class SpatialController:
             tau_n = tau_n + M @ posture_acc
         if gravity_weight is not None or posture_acc is not None:
             z = z - Y.T @ tri_solve(L, tau_n)
-        F = chol_solve_fast(mobility, z) - w_ref
+        F = chol_solve_fast(mobility_d, z) - w_ref
         tau = J.T @ F - k * Mqd + tau_n
-        return tau, cond_spd(mobility, LAW_SWEEPS), 0.5 * ca.dot(thd, Mqd), ca.SX.zeros(6)
+        return tau, cond, 0.5 * ca.dot(thd, Mqd), ca.SX.zeros(6), factor
 
     # ----------------------------------------------------------------- RNS-C (recursive dynamics)
     def _rns(self, th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p):
@@ -467,21 +509,33 @@ class SpatialController:
         F_A_ref, F_A_meas = to_A(w_ref), to_A(w_meas)
         dyn = cp["dyn_consistent"] > 0.5
 
+        L = cholesky(M)
+        YJ = tri_solve(L, J.T)
+        cond, factor, _ = damping(_gram(YJ), cp)               # J M^-1 J^T in frame A: the singularity measure
+        active = factor > 0
+        AAt = M_Al @ M_Al.T
+        lam2_A = cp["damping.max"] * factor * _trace_scale(AAt)   # relative to M_Al M_Al^T's scale
+
         Q, Rq = householder_qr(M_Al.T)                        # M_Al^+ = Q Rq^-T, I - M_Al^+ M_Al = I - Q Q^T
         Y = chol_solve_fast(M_l, M_Al.T)                           # M_l^-1 M_Al^T; (24) = Y W^-1, W = M_Al Y
         W = M_Al @ Y
         W = 0.5 * (W + W.T)
+        W_d = W + cp["damping.max"] * factor * _trace_scale(W) * ca.DM.eye(6)
+
+        def pinv_apply(v):                                    # M_Al^+ v, damped near singularities
+            return ca.if_else(active, damped_right_inverse(M_Al, v, lam2_A), Q @ _back_substitute(Rq, v, transpose=True))
 
         def G_apply(v):                                       # G v
-            return ca.if_else(dyn, Y @ chol_solve_fast(W, v), Q @ _back_substitute(Rq, v, transpose=True))
+            return ca.if_else(dyn, Y @ chol_solve_fast(W_d, v), pinv_apply(v))
 
         def P_pinv(v):
             return v - Q @ (Q.T @ v)
 
         def P_null(v):
-            return ca.if_else(dyn, v - Y @ chol_solve_fast(W, M_Al @ v), P_pinv(v))
+            return ca.if_else(dyn, v - Y @ chol_solve_fast(W_d, M_Al @ v), P_pinv(v))
 
-        y = _back_substitute(Rq, Q.T @ thd)                   # (M_Al^+)^T thd = Rq^-1 Q^T thd
+        # (M_Al^+)^T thd = Rq^-1 Q^T thd (damped: (M_Al M_Al^T + lam2 I)^-1 M_Al thd)
+        y = ca.if_else(active, chol_solve_fast(AAt + lam2_A * ca.DM.eye(6), M_Al @ thd), _back_substitute(Rq, Q.T @ thd))
         thdd_RL = P_pinv(dM_Al_T_times(rec, t, thd, y))       # (dM_Al/dt)^T y without differentiating the graph
         thdd_n = P_null(-cp["k_null"] * thd) + cp["k_rl"] * thdd_RL            # (23) + (21)
 
@@ -498,22 +552,23 @@ class SpatialController:
 
         # consistent F_B (docstring of the module)
         dF = F_A_meas - F_A_ref
-        L = cholesky(M)
-        YJ, YK = tri_solve(L, J.T), tri_solve(L, K.T)
+        YK = tri_solve(L, K.T)
         D = M_A - _gram(YK)
         yJ = YJ @ dF
         d = chol_solve_fast(0.5 * (D + D.T), dF - YK.T @ yJ)
         e = tri_solve(L, yJ - YK @ d, transpose=True)
         B = ca.if_else(dyn, Y, Q)
-        x = qr_solve_vec(J @ B, V_A_dot_ref - t["Jdot_qd"] - J @ thdd_n + d)
+        JB, rhs = J @ B, V_A_dot_ref - t["Jdot_qd"] - J @ thdd_n + d
+        JBt = JB @ JB.T
+        x_d = damped_right_inverse(JB, rhs, cp["damping.max"] * factor * _trace_scale(JBt))
+        x = ca.if_else(active, x_d, qr_solve_vec(JB, rhs))
         thdd_d = thdd_n + B @ x
         FA = M_A @ V_A_dot_ref + M_Al @ thdd_d + t["CG_A"] - F_A_ref
         F_cons = ca.vertcat(*force_to_parent(R, p_ee, (FA[0:3], FA[3:6])))      # T^-1 FA
         tau_cons = M @ (thdd_d + e) + b_N - J.T @ F_A_meas
         F_B = ca.if_else(mode < 0.5, F_cons, F_given)
         tau = ca.if_else(mode < 0.5, tau_cons, tau_given)
-        cond = cond_spd(_gram(YJ), LAW_SWEEPS)                # J M^-1 J^T in frame A
-        return tau, cond, 0.5 * ca.dot(thd, M @ thd), F_B
+        return tau, cond, 0.5 * ca.dot(thd, M @ thd), F_B, factor
 
     # ----------------------------------------------------------------- OS-C (expanded, for comparison)
     def _os_expanded(self, th, thd, w_ref, V_dot_ref, cp, p):

@@ -20,6 +20,8 @@ inputs of the spatial laws of :mod:`rnsfmu.controller.spatial` (RNS-C or OS-C), 
   null-space posture PD, tau += N^T M kp_posture (q_posture - theta) (with the law's own
   -N^T M k_null theta_dot it is robosuite's / franka_ros's posture task), is on when ``kp_posture`` > 0.
   RNS-C prescribes the whole joint acceleration, so it needs neither (both are ignored for RNS-C);
+* near a singular configuration the laws' inverses are damped (``damping.threshold``, ``damping.max``; outputs
+  ``damping_active``, ``damping_factor``; docs/conventions.md), so the torque stays finite;
 * optional torque saturation (``saturate`` = 1): each tau_i clipped to +-``tau_max[i]`` (the URDF effort
   limits by default); the output ``saturated`` is 1 when a command was clipped.
 
@@ -38,8 +40,8 @@ from ..plant.parameters import Parameter
 from .spatial import SpatialController, spatial_controller_parameters
 
 INPUTS = ["theta", "theta_dot", "f_meas", "p_des", "v_des", "a_des", "f_des", "base_wrench", "c", "p"]
-OUTPUTS = ["tau", "saturated", "cond_mobility", "kinetic_energy", "position_error", "orientation_error",
-           "force_error", "F_B"]
+OUTPUTS = ["tau", "saturated", "damping_active", "damping_factor", "cond_mobility", "kinetic_energy",
+           "position_error", "orientation_error", "force_error", "F_B"]
 NO_LIMIT = 1.0e9     # N m, tau_max of a joint without an effort limit
 
 
@@ -131,7 +133,7 @@ class SpatialTaskController:
         w_ref = ca.vertcat(f_ref * nrm, ca.SX.zeros(3))
         w_meas = ca.vertcat(f_meas * nrm, ca.SX.zeros(3))
         q_post = ca.vertcat(*[cp[f"q_posture[{k}]"] for k in range(1, n + 1)])
-        tau_cmd, cond, ke, F_B = self.law.expressions(
+        tau_cmd, cond, ke, F_B, damp = self.law.expressions(
             th, thd, w_meas, ca.vertcat(a_ref, alpha_ref), w_ref, base_wrench, c[nt:], p,
             gravity_weight=cp["gravity_joint_space"], posture_acc=cp["kp_posture"] * (q_post - th))
         tau_max = ca.vertcat(*[cp[f"tau_max[{k}]"] for k in range(1, n + 1)])
@@ -140,5 +142,5 @@ class SpatialTaskController:
         clipped = ca.if_else(sat, ca.mmax(ca.fabs(tau_cmd) - tau_max) > 0, 0)
         return ca.Function(f"{self.kind}_task_controller",
                            [th, thd, f_meas, p_des, v_des, a_des, f_des, base_wrench, c, p],
-                           [tau, clipped, cond, ke, ca.norm_2(P_t @ (p_des - pos)), ca.norm_2(e_R), f_des - f_meas,
-                            F_B], INPUTS, OUTPUTS, {"cse": True})
+                           [tau, clipped, damp > 0, damp, cond, ke, ca.norm_2(P_t @ (p_des - pos)), ca.norm_2(e_R),
+                            f_des - f_meas, F_B], INPUTS, OUTPUTS, {"cse": True})

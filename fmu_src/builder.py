@@ -214,15 +214,41 @@ def make_guid(table, generated_c: str, wrapper: str) -> str:
     return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=5)) + "}"
 
 
+class _Lock:
+    """An exclusive lock on ``path`` (POSIX flock; no lock where the platform has none): two processes that
+    build the same FMU into the same folder take turns instead of mixing their files."""
+
+    def __init__(self, path: Path):
+        self.path, self.fh = path, None
+
+    def __enter__(self):
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.fh = open(self.path, "w")
+        try:
+            import fcntl
+            fcntl.flock(self.fh, fcntl.LOCK_EX)
+        except ImportError:
+            pass
+        return self
+
+    def __exit__(self, *exc):
+        self.fh.close()          # releases the lock
+
+
 def build_fmu(spec: FmuSpec, out_dir, opt_level: str = "-O2", force: bool = False) -> Path:
     """Build ``out_dir/<model_identifier>.fmu`` (skipped when nothing changed)."""
     table = codegen.validate(spec)
     out_dir = Path(out_dir)
     mid = spec.model_identifier
+    key = input_hash(spec, opt_level)
+    with _Lock(out_dir / f".{mid}.lock"):
+        return _build_locked(spec, table, out_dir, mid, key, opt_level, force)
+
+
+def _build_locked(spec, table, out_dir: Path, mid: str, key: str, opt_level: str, force: bool) -> Path:
     fmu = out_dir / f"{mid}.fmu"
     bdir = out_dir / mid
     stamp = bdir / "build.sha256"
-    key = input_hash(spec, opt_level)
     if not force and fmu.is_file() and stamp.is_file() and stamp.read_text().strip() == key:
         return fmu
 

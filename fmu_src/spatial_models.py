@@ -28,7 +28,8 @@ from .spec import FmuSpec, Variable
 
 XYZ = "xyz"
 CONTROLLER_TUNABLE = ("kp", "kd", "kf", "kp_rot", "kd_rot", "k_null", "k_rl", "fb_mode", "dyn_consistent",
-                      "saturate", "orient.roll", "orient.pitch", "orient.yaw")
+                      "saturate", "orient.roll", "orient.pitch", "orient.yaw", "damping.threshold", "damping.max",
+                      "kp_posture", "gravity_joint_space")
 
 
 def _xyz(name, description, unit, start=0.0):
@@ -105,6 +106,8 @@ def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: s
               + _xyz("base_moment", "measured moment of the base on link 1 about the world origin", "N.m"))
     outputs = (_joint_vars("tau", n, "joint torque command", "N.m")
                + [Variable("saturated", 0.0, "1", "1 when a torque command was clipped to tau_max"),
+                  Variable("damping_active", 0.0, "1", "1 when the law's inverses are damped (near a singularity)"),
+                  Variable("damping_factor", 0.0, "1", "1 - (s / damping.threshold)^2 (0: no damping, 1: singular)"),
                   Variable("cond_mobility", 1.0, "1", "condition number of the 6x6 mobility tensor J M^-1 J^T"),
                   Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm (model)"),
                   Variable("position_error", 0.0, "m", "|P_t (p_des - p)|: TCP position error in the plane"),

@@ -31,7 +31,7 @@ def record_columns(n: int) -> list[str]:
     j = lambda name: [f"{name}[{k}]" for k in range(1, n + 1)]          # noqa: E731
     v = lambda name: [f"{name}_{a}" for a in XYZ]                       # noqa: E731
     return (["t"] + j("theta") + j("theta_dot") + v("ee") + ["f_normal"] + v("base_force") + v("base_moment")
-            + j("tau") + j("tau_cmd") + ["saturated", "cond_mobility", "kinetic_energy", "position_error",
+            + j("tau") + j("tau_cmd") + ["saturated", "damping_active", "damping_factor", "cond_mobility", "kinetic_energy", "position_error",
                                          "orientation_error", "force_error"] + v("F_B_force") + v("F_B_moment")
             + v("p_des") + v("v_des") + v("a_des") + ["f_des", "qd_norm", "cond_position"])
 
@@ -61,7 +61,7 @@ def sample_function(arm: str, kind: str, n_substeps: int, n_segments: int) -> ca
     for _ in range(int(n_substeps)):
         x_next = F["rk4"](x_next, tau, q, h)
     row = ca.vertcat(out["theta"], out["theta_dot"], out["ee_pos"], out["f_normal"], base, tau, tau_cmd,
-                     co["saturated"], co["cond_mobility"], co["kinetic_energy"], co["position_error"],
+                     co["saturated"], co["damping_active"], co["damping_factor"], co["cond_mobility"], co["kinetic_energy"], co["position_error"],
                      co["orientation_error"], co["force_error"], co["F_B"], ref["p_des"], ref["v_des"],
                      ref["a_des"], ref["f_des"])
     names = ["x", "tau_prev", "tau_cmd_prev", "use_previous", "t", "q", "c", "w", "p", "h"]

@@ -115,7 +115,7 @@ def table(raw, arm: str) -> Table:
     source.update({f"base_{w}_{a}": f"plant.base_{w}_{a}" for w in ("force", "moment") for a in XYZ})
     source.update({f"tau[{k}]": f"plant.tau[{k}]" for k in range(1, n + 1)})
     source.update({f"tau_cmd[{k}]": f"controller.tau[{k}]" for k in range(1, n + 1)})
-    for d in ("saturated", "cond_mobility", "kinetic_energy", "position_error", "orientation_error", "force_error"):
+    for d in ("saturated", "damping_active", "damping_factor", "cond_mobility", "kinetic_energy", "position_error", "orientation_error", "force_error"):
         source[d] = f"controller.{d}"
     source.update({f"F_B_{w}_{a}": f"controller.F_B_{w}_{a}" for w in ("force", "moment") for a in XYZ})
     source.update({f"{r}_{a}": f"path.{r}_{a}" for r in ("p_des", "v_des", "a_des") for a in XYZ})

@@ -331,3 +331,40 @@ def test_cli_build_arm_packs_the_spatial_scenarios(panda_fmus, tmp_path):
     assert main(["build", "--arm", "panda", "--out", str(tmp_path)]) == 0
     assert {p.stem for p in (tmp_path / "ssp").glob("*.ssp")} == set(scenario_names("spatial"))
     assert main(["build", "--arm", "nosuch", "--out", str(tmp_path)]) == 2
+
+
+# --------------------------------------------------------------------------- singular configurations
+
+WRIST_SINGULAR = np.array([0.0, -0.7854, 0.0, -2.3562, math.pi / 2, -0.20497524, 0.0])   # sigma_min(J) ~ 2e-10
+
+
+@pytest.mark.parametrize("kind", ["rns", "os"])
+def test_laws_degrade_at_singular_configurations(kind):
+    """The stretched arm (theta = 0, where importers start the inputs) and a wrist singularity: finite torques,
+    damping flagged; at the study's start pose the damping is exactly off."""
+    desc = arm_description("panda")
+    ctrl = SpatialTaskController(desc, kind)
+    f = ctrl.function()
+    c = np.array([p.value for p in ctrl.params])
+    p = ctrl.arm.layout.values
+    names = f.name_out()
+    J = ArmModel(desc).functions()["J6"]
+    assert np.linalg.svd(np.array(J(WRIST_SINGULAR, p)), compute_uv=False)[-1] < 1e-8
+    for th, singular in ((np.zeros(7), True), (WRIST_SINGULAR, True), (desc.q0, False)):
+        out = dict(zip(names, f(th, 0.1 * np.ones(7), 5.0, np.array([0.3, 0.0, 0.48]), np.zeros(3), np.zeros(3), 5.0,
+                                np.zeros(6), c, p)))
+        tau = np.array(out["tau"]).ravel()
+        assert np.all(np.isfinite(tau)) and np.abs(tau).max() < 1e4, (th, tau)
+        assert float(out["damping_active"]) == float(singular) and (float(out["damping_factor"]) > 0.5) == singular
+
+
+def test_controller_fmu_at_the_stretched_arm_returns_ok(panda_fmus, tmp_path):
+    """All inputs 0 (what fmpy's simulate_ssp and FMU containers start with): fmi2OK and finite torques."""
+    for kind in ("rns", "os"):
+        s = Slave(panda_fmus[f"rnsfmu_panda_{kind}_controller"], tmp_path)
+        s.fmu.enterInitializationMode()
+        s.fmu.exitInitializationMode()
+        s.set({name: 0.0 for name in s.names("input")})
+        tau = s.get([f"tau[{k}]" for k in range(1, 8)])
+        assert np.all(np.isfinite(tau)) and s.get(["damping_active"])[0] == 1.0
+        s.close()

@@ -123,7 +123,7 @@ def test_consistent_F_B_is_the_models_multiplier(s, record):
     for i in range(N_STATES):
         th, thd, V_dot_ref, w_ref = random_case(s, rng)
         w_meas = w_ref + (rng.normal(0, 2.0, 6) if i % 2 else 0.0)
-        tau, _, _, F_B = s.law("rns", th, thd, w_meas, V_dot_ref, w_ref, k_null=0.5, k_rl=1.0)
+        tau, _, _, F_B, _ = s.law("rns", th, thd, w_meas, V_dot_ref, w_ref, k_null=0.5, k_rl=1.0)
         R = s.f["ee"](th, s.p)[1].full()
         w_A = np.r_[R.T @ w_meas[:3], R.T @ w_meas[3:]]
         F_model = s.F["base_force"](th, thd, tau, w_A, s.p)[0].full().ravel()
@@ -132,7 +132,7 @@ def test_consistent_F_B_is_the_models_multiplier(s, record):
         base = s.f["rnea"](th, thd, qdd, w_meas, s.p)[1].full().ravel()
         worst["F_B vs NE base wrench - weight"] = max(worst["F_B vs NE base wrench - weight"],
                                                       rel(F_B, base - weight))
-        tau_d, _, _, F_d = s.law("rns", th, thd, w_meas, V_dot_ref, w_ref, base, k_null=0.5, k_rl=1.0, fb_mode=1)
+        tau_d, _, _, F_d, _ = s.law("rns", th, thd, w_meas, V_dot_ref, w_ref, base, k_null=0.5, k_rl=1.0, fb_mode=1)
         worst["tau delayed vs consistent"] = max(worst["tau delayed vs consistent"], rel(tau_d, tau))
         F_z = s.law("rns", th, thd, w_meas, V_dot_ref, w_ref, base, fb_mode=2)[3]
         assert not F_z.any()
@@ -216,7 +216,7 @@ def test_diagnostics(s, record):
         cond = np.linalg.cond(J @ np.linalg.solve(M, J.T))
         ke = 0.5 * thd @ M @ thd
         for kind in ("rns", "os"):
-            _, c, e, _ = s.law(kind, th, thd, w_ref, V_dot_ref, w_ref)
+            _, c, e, _, _ = s.law(kind, th, thd, w_ref, V_dot_ref, w_ref)
             worst["cond_mobility"] = max(worst["cond_mobility"], rel(c, cond))
             worst["kinetic_energy"] = max(worst["kinetic_energy"], rel(e, ke))
     A = ca.SX.sym("A", 6, 6)
