@@ -148,7 +148,8 @@ def test_reactionless_acceleration_21_in_a_sampled_run(model):
     without (21) (measured), i.e. the claim holds only approximately with contact forces present.
     """
     base = load_scenario("study1-rns")
-    free = {"surface.stiffness": 0.0, "surface.damping": 0.0, "f_peak": 0.0, "stop_time": 1.0,
+    # contact off: the smallest stiffness the plant accepts (1e-6 N/m: forces of ~1e-9 N here), no damping
+    free = {"surface.stiffness": 1e-6, "surface.damping": 0.0, "f_peak": 0.0, "stop_time": 1.0,
             "theta_dot0": list(_row_space_start(model, base))}
     with_21 = simulate(load_scenario("study1-rns", k_rl=1.0, **free), progress=False)["nullspace_MAl"]
     without = simulate(load_scenario("study1-rns", k_rl=0.0, **free), progress=False)["nullspace_MAl"]

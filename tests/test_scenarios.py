@@ -14,7 +14,7 @@ ALL = ["study1-os", "study1-rns", "study1-rns21", "study2-os", "study2-rns", "st
 
 
 def test_all_named_scenarios_exist_and_resolve():
-    assert sorted(scenario_names()) == sorted(ALL)
+    assert sorted(scenario_names("planar")) == sorted(ALL)
     for name in ALL:
         s = load_scenario(name)
         assert s.stop_time == 6.0 and s.sampling_period == 1e-3 and s.substep == 1e-4
