@@ -408,7 +408,7 @@ def run_bench(quick=False, json_path=None, engines=None, fmu_dir=None, out=sys.s
         result["panda"] = _panda_rows(calls, repeats, work)
         engines = engines or ["fmpy-gs", "fmpy-jacobi", "fmpy-simulate_ssp", "libcosim", "libcosim-no-observer",
                               "reference"]
-        from .ssp import build_ssp
+        from .planar_system import build_ssp
         ssp_path = build_ssp("study1-rns", fmu_dir, work / "ssp")
         result["study"] = _study_rows(ssp_path, 1 if quick else 3, engines)
         result["panda_study"] = _panda_study_rows(fmu_dir, work, 1 if quick else 3)

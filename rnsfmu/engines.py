@@ -6,7 +6,7 @@
 * ``libcosim``: the same ``.ssp`` on libcosim (always Jacobi).
 
 The generic SSP layer (``rnsfmu.ssp``: archives, runners) knows no scenario; this module turns a scenario
-into an archive (``ssp.study`` for the planar system, ``spatial_system`` for the spatial one) and a run's
+into an archive (``planar_system`` for the planar system, ``spatial_system`` for the spatial one) and a run's
 signals back into the study's Table and figures.
 """
 from __future__ import annotations
@@ -38,7 +38,7 @@ def pack(scenario, fmu_dir, out_dir) -> Path:
     if scenario.family == "spatial":
         from .spatial_system import build_spatial_ssp
         return build_spatial_ssp(scenario, fmu_dir, out_dir)
-    from .ssp.study import build_ssp
+    from .planar_system import build_ssp
     return build_ssp(scenario, fmu_dir, out_dir)
 
 
@@ -59,7 +59,7 @@ def to_table(raw, scenario=None):
         from .spatial_system import table
         arm = scenario.arm if scenario is not None else _arm_of(raw)
         return table(raw, arm)
-    from .ssp.study import table
+    from .planar_system import table
     return table(raw)
 
 
@@ -89,9 +89,11 @@ def file_scenario(raw):
 def run_ssp(scenario_or_path, algorithm="gauss-seidel", step=None, stop=None, progress=False, out_dir=None,
             fmu_dir=None):
     """Run on fmpy; the study's Table (``.raw``: the signals)."""
+    from .progress import Progress
     from .ssp import simulate
+    bar = (lambda total, label: Progress(total, label=label)) if progress else None
     raw = simulate(ssp_path(scenario_or_path, out_dir, fmu_dir), algorithm=algorithm, step=step, stop=stop,
-                   progress=progress)
+                   progress=bar)
     t = to_table(raw, None if _is_ssp(scenario_or_path) else scenario_or_path)
     t.raw = raw
     return t

@@ -415,6 +415,20 @@ class _Slave:
             self.fail(what, getattr(e, "status", 3))
 
 
+class _NoProgress:
+    def __init__(self, total, label):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def update(self, done):
+        pass
+
+
 class _Rows:
     """Recorded rows in blocks of ``BLOCK``: memory follows the run, not its announced length."""
     BLOCK = 4096
@@ -439,12 +453,14 @@ def _ptr(arr: np.ndarray, offset: int = 0):
     return ctypes.cast(arr.ctypes.data + 8 * offset, ctypes.POINTER(ctypes.c_double))
 
 
-def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=False, label=None) -> RawResult:
-    """Run the archive ``path``; see the module docstring. Returns every signal by 'component.variable'."""
+def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None, label=None) -> RawResult:
+    """Run the archive ``path``; see the module docstring. Returns every signal by 'component.variable'.
+
+    ``progress``: None, or a factory ``(total, label) -> context manager with update(done)`` (the study layer
+    passes its progress bar); ``label`` defaults to the system's name."""
     from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
         fmi2CallbackFreeMemoryTYPE
     from fmpy import calloc, free
-    from ..progress import Progress
     if algorithm not in ALGORITHMS:
         raise SSPError(f"unknown algorithm {algorithm!r}; valid: {', '.join(ALGORITHMS)}")
     tmp = Path(tempfile.mkdtemp(prefix="rnsfmu-ssp-"))
@@ -528,7 +544,7 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=Fals
         take_ = np.take
         every = max(1, N // 200)
         t_wall = _time.perf_counter()
-        with Progress(N + 1, label=label or info.name, enabled=progress) as bar:
+        with (progress or _NoProgress)(N + 1, label or info.name) as bar:
             for k in range(N + 1):
                 t = t0 + k * h
                 for fn, c, vr, n, p, take, into, s, what in program:

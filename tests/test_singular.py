@@ -24,7 +24,9 @@ from rnsfmu.controller import OUTPUTS, Controller
 from rnsfmu.numpy_laws import PlanarArm, law as numpy_law
 from rnsfmu.refsim import controller_function, sample_function, simulate
 from rnsfmu.scenarios import load_scenario, scenario_names
-from rnsfmu.ssp import build_ssp, runner, study
+from rnsfmu import planar_system as study
+from rnsfmu.planar_system import build_ssp
+from rnsfmu.ssp import runner
 
 STRETCHED = [0.0, 0.0, 0.0]
 SINGULAR = {"stretched": STRETCHED, "stretched, turned": [0.7, 0.0, 0.0], "folded elbow": [0.5, math.pi, 0.0],

@@ -17,8 +17,10 @@ import pytest
 from lxml import etree
 
 from rnsfmu.scenarios import load_scenario, scenario_names
-from rnsfmu.ssp import SSPError, SSPRunError, build_ssp, run_ssp, run_ssp_libcosim
-from rnsfmu.ssp import runner, sspxml, study
+from rnsfmu import planar_system as study
+from rnsfmu.engines import run_ssp, run_ssp_libcosim
+from rnsfmu.planar_system import build_ssp
+from rnsfmu.ssp import SSPError, SSPRunError, runner, sspxml
 
 SCENARIOS = scenario_names("planar")       # the spatial scenarios have their own system (rnsfmu.spatial_study)
 TOL = 1e-9
@@ -272,7 +274,7 @@ def test_libcosim_reports_fmu_error(fmu_dir, tmp_path):
 def test_cli_engine_functions(fmu_dir, tmp_path):
     """run_fmpy / run_libcosim take the CLI's (scenario, out_dir, delay=..., progress=...) and return the Table."""
     from rnsfmu.refsim import simulate
-    from rnsfmu.ssp import run_fmpy, run_libcosim
+    from rnsfmu.engines import run_fmpy, run_libcosim
     s = load_scenario("study1-rns", stop_time=0.2)
     for delay in (False, True):
         t = run_fmpy(s, tmp_path, delay=delay, progress=False, fmu_dir=fmu_dir)

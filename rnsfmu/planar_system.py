@@ -1,4 +1,7 @@
-"""The studies' system: trajectory -> controller <-> plant, written from the scenario data.
+"""The planar studies' system: trajectory -> controller <-> plant, written from the scenario data.
+
+The study layer's use of the generic SSP writer and runners (``rnsfmu.ssp``), which know no scenario;
+the spatial study's counterpart is ``rnsfmu.spatial_system``.
 
 ``build_ssp(scenario, fmu_dir, out_dir)`` reads the scenario with ``load_scenario`` (the one
 source of every number), the three FMUs' interfaces from their ``modelDescription.xml``, and
@@ -20,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import sspxml
-from .sspxml import Component, Connector, Parameter, ParameterSet, SSPError, System
+from .scenarios import plant_system
+from .ssp import sspxml
+from .ssp.sspxml import Component, Connector, Parameter, ParameterSet, SSPError, System
 
 COMPONENTS = ("trajectory", "controller", "plant")          # data-flow order, also the SSD's element order
 TRAJECTORY_FMU = "rnsfmu_trajectory"
@@ -99,7 +103,6 @@ def system(scenario, fmus: dict[str, Path]) -> tuple[System, dict[str, bytes]]:
         ssvs[ssv] = sspxml.ssv_bytes(ParameterSet(s.name, params, f"{name} parameters of scenario {s.name}"))
         comps.append(Component(name, f"resources/{fmus[name].name}", connectors, [ssv]))
     n = len(s.theta0)
-    from ..scenarios import plant_system
     axes = ["xyz"[i] for i in plant_system(s.arm).desc.plane]
     sysd = System(s.name, comps, connections(n, axes), s.description or s.name, 0.0, s.stop_time, s.sampling_period)
     return sysd, ssvs
@@ -107,7 +110,7 @@ def system(scenario, fmus: dict[str, Path]) -> tuple[System, dict[str, bytes]]:
 
 def build_ssp(scenario, fmu_dir, out_dir, **overrides) -> Path:
     """Pack ``<out_dir>/<scenario name>.ssp`` for ``scenario`` (a name for ``load_scenario`` or a Scenario)."""
-    from ..scenarios import load_scenario
+    from .scenarios import load_scenario
     s = load_scenario(scenario, **overrides) if isinstance(scenario, str) else scenario
     fmu_dir = Path(fmu_dir)
     fmus = {}
@@ -139,9 +142,8 @@ def table(raw, arm: str = "paper3r"):
     The null-space norms are computed from theta, theta_dot with the plant's arm parameters,
     exactly as ``rnsfmu.refsim`` does.
     """
-    from ..metrics import Table, record_columns
-    from ..refsim import nullspace_function
-    from ..scenarios import plant_system
+    from .metrics import Table, record_columns
+    from .refsim import nullspace_function
     ps = plant_system(arm)
     n, axes = ps.n, ["xyz"[i] for i in ps.desc.plane]
     idx = {c: i for i, c in enumerate(raw.columns)}
