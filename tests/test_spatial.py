@@ -368,3 +368,20 @@ def test_controller_fmu_at_the_stretched_arm_returns_ok(panda_fmus, tmp_path):
         tau = s.get([f"tau[{k}]" for k in range(1, 8)])
         assert np.all(np.isfinite(tau)) and s.get(["damping_active"])[0] == 1.0
         s.close()
+
+
+def test_torque_saturation_clips_and_flags():
+    desc = arm_description("panda")
+    ctrl = SpatialTaskController(desc, "rns")
+    f = ctrl.function()
+    c = np.array([p.value for p in ctrl.params])
+    assert [c[ctrl.names.index(f"tau_max[{k}]")] for k in range(1, 8)] == [87.0] * 4 + [12.0] * 3   # URDF efforts
+    p = ctrl.arm.layout.values
+    args = (desc.q0, np.zeros(7), 0.0, np.array([0.3, 0.0, 0.48]), np.zeros(3), np.zeros(3), 0.0, np.zeros(6))
+    free = np.array(f(*args, c, p)[0]).ravel()
+    c[ctrl.names.index("saturate")] = 1.0
+    for k in range(1, 8):
+        c[ctrl.names.index(f"tau_max[{k}]")] = 5.0
+    out = dict(zip(f.name_out(), f(*args, c, p)))
+    tau = np.array(out["tau"]).ravel()
+    assert np.allclose(tau, np.clip(free, -5, 5)) and float(out["saturated"]) == 1.0 and np.abs(free).max() > 5
