@@ -4,7 +4,8 @@ Subcommands (one function pair each: ``_add_NAME(parser)`` and ``cmd_NAME(args) 
 listed in ``SUBCOMMANDS``; each imports its module only when it runs):
 
 * ``rnsfmu run SCENARIO|FILE.ssp [--engine fmpy|libcosim|reference] [--out DIR] [--delay]
-  [--set NAME=VALUE ...]`` writes DIR/NAME.csv (the recorded table) and DIR/NAME.json (the metrics);
+  [--set NAME=VALUE ...] [--scenarios-file FILE.toml]`` writes DIR/NAME.csv (the recorded table) and
+  DIR/NAME.json (the metrics);
 * ``rnsfmu report [--engine ENGINE] [--out DIR]`` runs every scenario, prints one table
   beside the paper's figures and writes the plots like Figs. 4-8;
 * ``rnsfmu build``, ``export-c``, ``bench``, ``analyze``: the FMUs, the C export, the benchmark,
@@ -122,17 +123,24 @@ def _add_run(p: argparse.ArgumentParser):
     p.add_argument("--delay", action="store_true", help="one-sample delay (Jacobi) instead of Gauss-Seidel")
     p.add_argument("--set", dest="assignments", action="append", metavar="NAME=VALUE",
                    help="override a scenario entry or parameter by name (repeatable)")
+    p.add_argument("--scenarios-file", type=Path, metavar="FILE.toml",
+                   help="also read the [scenarios.NAME] tables of this file (its own [defaults] / [spatial_defaults] "
+                        "if it has them; an arm may be a URDF: arm = { urdf, root, tip, name, q0 })")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def cmd_run(args) -> int:
+    from .scenarios import load_scenario
     delay = args.delay or args.engine in ALWAYS_DELAYED
     if args.scenario.endswith(".ssp"):
-        if args.engine == "reference" or args.assignments:
-            raise UsageError("an .ssp file runs as it is on --engine fmpy or libcosim (no --set)")
+        if args.engine == "reference" or args.assignments or args.scenarios_file:
+            raise UsageError("an .ssp file runs as it is on --engine fmpy or libcosim (no --set, no --scenarios-file)")
         scenario, name = args.scenario, Path(args.scenario).stem
     else:
-        scenario = _load(args.scenario, args.assignments, delay)
+        ov = _overrides(args.assignments)
+        if delay:
+            ov["delay"] = True
+        scenario = load_scenario(args.scenario, scenarios_file=args.scenarios_file, **ov)
         name = scenario.name
     _, metrics, error, seconds = execute(scenario, args.engine, Path(args.out), progress=not args.no_progress,
                                          delay=delay)

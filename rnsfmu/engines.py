@@ -25,8 +25,9 @@ def build_fmus(scenario, fmu_dir, progress=None) -> Path:
     fmu_dir = Path(fmu_dir)
     if scenario.family == "spatial":
         from .fmu.spatial_models import build_arm
-        from .plant.arms import arm_description
-        build_arm(arm_description(scenario.arm), fmu_dir, name=scenario.arm, progress=progress)
+        from .plant.arms import arm_description, resolve_arm
+        arm = resolve_arm(scenario.settings.get("arm", scenario.arm))       # a URDF arm: its table
+        build_arm(arm_description(arm), fmu_dir, name=arm, progress=progress)
     else:
         from .fmu.models import build_all
         build_all(fmu_dir, progress=progress)

@@ -16,6 +16,12 @@ Resolution rules (documented in the TOML file too):
   ``[controller_parameters]``; ``traj.radius`` follows the plant's ``surface.radius``;
 * the controller's model parameters ``p`` are the plant's arm parameters ``q[:arm_np]``.
 
+A user's scenarios file (``load_scenario(name, scenarios_file=FILE)``, ``rnsfmu run --scenarios-file``) adds its
+``[scenarios.NAME]`` tables to (or in place of) the built-in ones, with its own ``[defaults]`` /
+``[spatial_defaults]`` if it has them; a spatial scenario there may name its arm by a URDF,
+``arm = { urdf = FILE, root = LINK, tip = LINK, name = NAME, q0 = [...] }`` (``plant.arms.urdf_arm``; FILE
+relative to the scenarios file).
+
 Override names (keyword arguments or ``--set NAME=VALUE``; ``__`` may stand for ``.``):
 the settings (``SETTINGS``), a plant parameter (``base.mass``, ``surface.stiffness`` ...), a
 controller parameter (``kp``, ``k_null``, ``fb_mode`` ...), a trajectory entry
@@ -28,9 +34,11 @@ from __future__ import annotations
 import copy
 import functools
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 from types import MappingProxyType
 
 import numpy as np
@@ -71,23 +79,54 @@ def _raw_file() -> dict:
     return data
 
 
-def scenario_names(family: str | None = None) -> list[str]:
-    """Every scenario of scenarios.toml, or those of one family ("planar" or "spatial")."""
-    names = list(_raw_file()["scenarios"])
+def _user_file(path) -> dict:
+    """A user's scenarios file: its [scenarios.NAME] tables and, if it has them, its own [defaults] /
+    [spatial_defaults]. A URDF arm's ``urdf`` path (``~`` and ``$VAR`` expanded) is relative to the file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ScenarioError(f"{path}: not a readable TOML file: {exc}") from None
+    tables = [data.get(k) for k in ("defaults", "spatial_defaults") if k in data]
+    if not isinstance(data.get("scenarios"), dict) or not all(
+            isinstance(v, dict) for v in list(data["scenarios"].values()) + tables):
+        raise ScenarioError(f"{path}: needs [scenarios.NAME] tables (and [defaults], [spatial_defaults] only as tables)")
+    for table in list(data["scenarios"].values()) + tables:
+        arm = table.get("arm")
+        if isinstance(arm, dict) and isinstance(arm.get("urdf"), str):
+            arm["urdf"] = str(path.parent / os.path.expanduser(os.path.expandvars(arm["urdf"])))
+    return data
+
+
+def _data(scenarios_file=None) -> dict:
+    """scenarios.toml, with the [scenarios.NAME] of ``scenarios_file`` next to (or in place of) its own."""
+    data = _raw_file()
+    if scenarios_file is None:
+        return data
+    user = _user_file(scenarios_file)
+    out = {**data, **{k: user[k] for k in ("defaults", "spatial_defaults") if k in user}}
+    out["scenarios"] = {**data["scenarios"], **user["scenarios"]}
+    return out
+
+
+def scenario_names(family: str | None = None, scenarios_file=None) -> list[str]:
+    """Every scenario of scenarios.toml (and of ``scenarios_file``), or those of one family ("planar" or "spatial")."""
+    names = list(_data(scenarios_file)["scenarios"])
     if family is None:
         return names
-    return [n for n in names if scenario_family(n) == family]
+    return [n for n in names if scenario_family(n, scenarios_file) == family]
 
 
-def scenario_family(name: str) -> str:
+def scenario_family(name: str, scenarios_file=None) -> str:
     """ "planar" or "spatial": the family of the scenario's arm (no resolution)."""
-    from .plant.arms import is_planar
-    raw = _raw_file()["scenarios"].get(name)
+    from .plant.arms import is_planar, resolve_arm
+    data = _data(scenarios_file)
+    raw = data["scenarios"].get(name)
     if raw is None:
-        raise ScenarioError(f"unknown scenario {name!r}; valid: {', '.join(_raw_file()['scenarios'])}")
-    arm = raw.get("arm", _raw_file()["defaults"].get("arm", "paper3r"))
+        raise ScenarioError(f"unknown scenario {name!r}; valid: {', '.join(data['scenarios'])}")
+    arm = raw.get("arm", data["defaults"].get("arm", "paper3r"))
     try:
-        return "planar" if is_planar(arm) else "spatial"
+        return "planar" if is_planar(resolve_arm(arm)) else "spatial"
     except DescriptionError as exc:
         raise ScenarioError(f"scenario {name!r}: {exc}") from None
 
@@ -293,12 +332,13 @@ def _steps(stop_time, sampling_period, substep) -> tuple[int, int]:
     return n_samples, n_sub
 
 
-def load_scenario(name: str, **overrides) -> Scenario:
-    """The scenario ``name`` of ``scenarios.toml`` with ``overrides`` (see the module docstring), resolved."""
-    data = _raw_file()
+def load_scenario(name: str, scenarios_file=None, **overrides) -> Scenario:
+    """The scenario ``name`` of ``scenarios.toml`` (or of the user's ``scenarios_file``, read next to it) with
+    ``overrides`` (see the module docstring), resolved."""
+    data = _data(scenarios_file)
     if name not in data["scenarios"]:
         raise ScenarioError(f"unknown scenario {name!r}; valid: {', '.join(data['scenarios'])}")
-    if scenario_family(name) == "spatial":
+    if scenario_family(name, scenarios_file) == "spatial":
         from .spatial_scenarios import resolve_spatial
         return resolve_spatial(name, _merge(data.get("spatial_defaults", {}), data["scenarios"][name]), overrides)
     raw = _merge(data["defaults"], data["scenarios"][name])

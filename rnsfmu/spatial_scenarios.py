@@ -2,8 +2,9 @@
 
 ``[spatial_defaults]`` of scenarios.toml, then ``[scenarios.NAME]``, then the overrides (``--set``):
 
-* settings ``SETTINGS``: arm, controller, stop_time, sampling_period, substep, delay, ``theta0`` [rad] (or
-  ``theta0_deg``; default: the arm's start pose), ``theta_dot0`` ("zero" or n joint rates);
+* settings ``SETTINGS``: arm (a known arm's name or a URDF arm table, ``plant.arms.urdf_arm``), controller,
+  stop_time, sampling_period, substep, delay, ``theta0`` [rad] (or ``theta0_deg``; default: the arm's start
+  pose), ``theta_dot0`` ("zero" or n joint rates);
 * ``plant``: the arm's and the table's parameters (``TablePlant.names``); ``surface.point_*`` defaults to
   the TCP at theta0, so the table passes through the start point;
 * ``controller_parameters``: the task's and the law's (``SpatialTaskController.names``); ``surface.normal_*``
@@ -28,7 +29,7 @@ import numpy as np
 
 from .controller.path import N_SEGMENTS, path_parameters
 from .controller.spatial_task import SpatialTaskController, matrix_to_rpy
-from .plant.arms import arm_description
+from .plant.arms import arm_description, resolve_arm
 from .plant.description import DescriptionError
 from .plant.table import TablePlant
 from .scenarios import (MAX_SAMPLES, Scenario, ScenarioError, _bool, _check, _float, _floats, _ro, _steps,
@@ -67,7 +68,7 @@ def _apply(raw: dict, overrides: dict) -> dict:
     if raw.get("controller") not in KINDS:
         raise ScenarioError(f"unknown controller {raw.get('controller')!r}; valid: {', '.join(KINDS)}")
     try:
-        pnames, cnames, wnames, anames = _names(raw.get("arm", "panda"), raw["controller"])
+        pnames, cnames, wnames, anames = _names(resolve_arm(raw.get("arm", "panda")), raw["controller"])
     except DescriptionError as exc:
         raise ScenarioError(str(exc)) from None
     for key, value in items.items():
@@ -114,7 +115,11 @@ def _segments(value, name: str) -> list[dict]:
 
 
 def _check_pose(desc, arm_model, theta0, p, name):
-    """Refuse a singular start pose (the 6xn Jacobian loses rank) and one outside the joint ranges."""
+    """Refuse an arm of fewer than 6 joints, a singular start pose (the 6xn Jacobian loses rank) and one outside
+    the joint ranges."""
+    if desc.n < 6:
+        raise ScenarioError(f"scenario {name!r}: arm {desc.name!r} has {desc.n} joints; the 6-D pose task (TCP in "
+                            f"the plane, force along the normal, orientation held) needs at least 6")
     J = np.array(arm_model.functions()["J6"](theta0, p))
     sv = np.linalg.svd(J, compute_uv=False)
     if sv[-1] < SINGULAR_SV * sv[0]:
@@ -134,7 +139,7 @@ def resolve_spatial(name: str, raw: dict, overrides: dict) -> Scenario:
     if unknown:
         raise ScenarioError(f"scenario {name!r}: unknown entries {sorted(unknown)}; valid: {', '.join(SETTINGS)}, "
                             f"controller_parameters, path, plant, model")
-    arm_name, kind = raw.get("arm", "panda"), raw["controller"]
+    arm_name, kind = resolve_arm(raw.get("arm", "panda")), raw["controller"]
     plant = table_plant(arm_name)
     desc, arm = plant.desc, plant.arm
     n = desc.n
