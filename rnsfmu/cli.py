@@ -206,23 +206,19 @@ def _add_build(p: argparse.ArgumentParser):
 
 
 def _urdf_description(args):
-    import re
-    import numpy as np
-    from .plant.description import ArmDescription, from_urdf
+    """The arm of ``--urdf FILE --root LINK --tip LINK [--q0 ...] [--name NAME]`` (``plant.arms.urdf_arm``)."""
+    from .plant.arms import arm_description, urdf_arm
     if not (args.root and args.tip):
         raise UsageError("--urdf needs --root LINK and --tip LINK")
-    desc = from_urdf(args.urdf, args.root, args.tip, name=args.name)
-    if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", desc.name):
-        raise UsageError(f"arm name {desc.name!r} cannot be part of an FMU name; give --name NAME "
-                         f"(letters, digits, '_')")
-    q0 = None
+    spec = {"urdf": str(args.urdf), "root": args.root, "tip": args.tip}
+    if args.name:
+        spec["name"] = args.name
     if args.q0:
         try:
-            q0 = np.array([float(v) for v in args.q0.split(",")])
+            spec["q0"] = [float(v) for v in args.q0.split(",")]
         except ValueError:
             raise UsageError(f"--q0 expects comma-separated numbers, got {args.q0!r}") from None
-    return ArmDescription(desc.name, desc.links, desc.joints, desc.base, desc.ee_xyz, desc.ee_rot, desc.gravity,
-                          q0=q0 if q0 is not None else np.zeros(desc.n))
+    return arm_description(urdf_arm(spec))
 
 
 def cmd_build(args) -> int:
@@ -241,6 +237,8 @@ def cmd_build(args) -> int:
         desc = _urdf_description(args) if args.urdf is not None else arm_description(args.arm)
         if desc.plane is not None:
             raise UsageError(f"arm {desc.name!r} is planar: `rnsfmu build` without --arm builds its FMUs")
+        if desc.n < 6:
+            raise UsageError(f"arm {desc.name!r} has {desc.n} joints: the 6-D pose task needs at least 6")
         paths += list(build_arm(desc, fmu_dir, name=desc.name, progress=say).values())
         if args.arm is not None:
             names = [n for n in scenario_names("spatial") if load_scenario(n).arm == args.arm]
