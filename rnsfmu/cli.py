@@ -163,26 +163,94 @@ def _add_report(p: argparse.ArgumentParser):
     p.add_argument("--delay", action="store_true", help="one-sample delay (Jacobi) in every run")
     p.add_argument("--set", dest="assignments", action="append", metavar="NAME=VALUE",
                    help="override applied to every scenario (repeatable)")
-    p.add_argument("--scenarios", nargs="+", help="only these scenarios (default: all)")
+    p.add_argument("--scenarios", nargs="+", help="only these scenarios, planar and/or spatial (panda-...) "
+                   "(default: every planar scenario, or with --spatial every spatial one)")
+    p.add_argument("--spatial", action="store_true",
+                   help="the spatial study (every panda-* scenario; docs/spatial-study.md): its tables and "
+                        "spatial_*.png; with --scenarios, added to those")
+    p.add_argument("--sampling", metavar="T1,T2,...", type=_periods,
+                   help="spatial runs at each of these sampling periods [s] (the substep stays), e.g. "
+                        "--sampling 1e-3,1e-4: the 1 ms runs keep their names, the others are named "
+                        "NAME-0.1ms ... and plotted as spatial_*-0.1ms.png (default: the scenarios' own)")
+    p.add_argument("--m0-sweep", nargs="?", const=",".join(f"{m:g}" for m in _M0_DEFAULT), default=None,
+                   type=_periods, metavar="M0,M0,...",
+                   help="also sweep the controller's base mass m0 [kg] (model.base.mass; the plant unchanged) "
+                        "of --m0-scenario, at every --sampling period: its table of the joint gap per circle "
+                        f"and m0_sweep.png (default masses: {', '.join(f'{m:g}' for m in _M0_DEFAULT)}); "
+                        "alone, only the sweep runs")
+    p.add_argument("--m0-scenario", default="panda-rns21", help="the scenario of --m0-sweep (default: panda-rns21)")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+_M0_DEFAULT = (10.0, 100.0, 1.0e3, 1.0e4)
+
+
+def _periods(text: str) -> list[float]:
+    """'1e-3,1e-4' -> [0.001, 0.0001] (positive numbers)."""
+    try:
+        values = [float(v) for v in str(text).split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not values or any(not v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
+    return values
+
+
 def cmd_report(args) -> int:
+    """The planar report (the default), the spatial study (--spatial, panda-* in --scenarios), the m0 sweep."""
     from .report import Run, format_table, plot_all
-    from .scenarios import scenario_names
-    names = args.scenarios or scenario_names("planar")
+    from .scenarios import scenario_family, scenario_names
+    from .spatial_report import format_m0_table, format_spatial_table, m0_scenarios, plot_m0, plot_spatial
+    from .spatial_report import spatial_scenario
+    names = list(args.scenarios or [])
+    if args.spatial:
+        names += [n for n in scenario_names("spatial") if n not in names]
+    if not names and args.m0_sweep is None:
+        names = scenario_names("planar")
+    for n in names:
+        if n not in scenario_names():
+            raise UsageError(f"unknown scenario {n!r}; valid: {', '.join(scenario_names())}")
     delay = args.delay or args.engine in ALWAYS_DELAYED
-    scenarios = {n: _load(n, args.assignments, delay) for n in names}   # all errors before any run
-    runs = {}
-    for name, sc in scenarios.items():
-        table, metrics, error, seconds = execute(sc, args.engine, Path(args.out), progress=not args.no_progress)
-        runs[name] = Run(sc, None if error else table, metrics, error, seconds)
-    print(format_table(runs, args.engine))
-    if not args.no_plots:
-        paths = plot_all(runs, Path(args.out))
+    ov = _overrides(args.assignments)
+    if delay:
+        ov["delay"] = True
+    planar = {n: _load(n, args.assignments, delay) for n in names if scenario_family(n) == "planar"}
+    spatial = {}                                   # all errors before any run
+    for n in (n for n in names if scenario_family(n) == "spatial"):
+        for period in args.sampling or [None]:
+            sc = spatial_scenario(n, ov, period)
+            spatial[sc.name] = sc
+    sweep = {}
+    if args.m0_sweep is not None:
+        periods = args.sampling or [spatial_scenario(args.m0_scenario, ov).sampling_period]
+        sweep = m0_scenarios(args.m0_sweep, periods, args.m0_scenario, ov)
+
+    def run_all(scenarios):
+        runs = {}
+        for name, sc in scenarios.items():
+            table, metrics, error, seconds = execute(sc, args.engine, Path(args.out), progress=not args.no_progress)
+            runs[name] = Run(sc, None if error else table, metrics, error, seconds)
+        return runs
+    paths, failed = [], False
+    for family, scenarios in (("planar", planar), ("spatial", spatial), ("m0", sweep)):
+        if not scenarios:
+            continue
+        runs = run_all(scenarios)
+        failed |= any(r.error for r in runs.values())
+        if family == "planar":
+            print(format_table(runs, args.engine))
+        elif family == "spatial":
+            print(format_spatial_table(runs, args.engine))
+        else:
+            print(format_m0_table(runs, args.engine))
+        print()
+        if not args.no_plots:
+            plot = {"planar": plot_all, "spatial": plot_spatial, "m0": plot_m0}[family]
+            paths += plot(runs, Path(args.out))
+    if paths:
         print(f"plots: {', '.join(str(p) for p in paths)}")
-    return 1 if any(r.error for r in runs.values()) else 0
+    return 1 if failed else 0
 
 
 # ------------------------------------------------------------------ parser
