@@ -40,19 +40,30 @@ def _plane_vars(name, axes, description, unit, start=0.0):
     return [Variable(f"{name}_{a}", start, unit, f"{description}, world {a}") for a in axes]
 
 
+def state_parameters(n: int, q0) -> list[Variable]:
+    """The plant FMU's initial state and integrator parameters (after the model's): theta0, theta_dot0, substep."""
+    params = [Variable(f"theta0[{k}]", float(q0[k - 1]), "rad", f"initial joint angle, joint {k}",
+                       variability="fixed") for k in range(1, n + 1)]
+    params += [Variable(f"theta_dot0[{k}]", 0.0, "rad/s", f"initial joint velocity, joint {k}", variability="fixed")
+               for k in range(1, n + 1)]
+    params += [Variable("substep", 1.0e-4, "s", "largest RK4 substep of the internal integrator",
+                        variability="fixed", min=MIN_SUBSTEP)]
+    return params
+
+
+def plant_init(n: int, nq: int, n_params: int) -> ca.Function:
+    """x0 = [theta0; theta_dot0; 0] from p = [model (nq); theta0; theta_dot0; substep] (the torque held is 0)."""
+    p = ca.SX.sym("p", n_params)
+    return ca.Function("plant_init", [p], [ca.vertcat(p[nq:nq + 2 * n], ca.DM.zeros(n))], ["p"], ["x0"])
+
+
 def plant_spec(plant: PlantSystem | None = None, model_identifier="rnsfmu_plant") -> FmuSpec:
     """The arm in contact with the surface; internal RK4 with substeps of at most ``substep``."""
     plant = plant or PlantSystem(paper_arm())
     n, axes = plant.n, ["xyz"[a] for a in plant.desc.plane]
     f = plant.functions()
     q0 = plant.desc.q0 if plant.desc.q0 is not None else np.zeros(n)
-    params = _param_vars(plant.params)
-    params += [Variable(f"theta0[{k}]", float(q0[k - 1]), "rad", f"initial joint angle, joint {k}",
-                        variability="fixed") for k in range(1, n + 1)]
-    params += [Variable(f"theta_dot0[{k}]", 0.0, "rad/s", f"initial joint velocity, joint {k}", variability="fixed")
-               for k in range(1, n + 1)]
-    params += [Variable("substep", 1.0e-4, "s", "largest RK4 substep of the internal integrator",
-                        variability="fixed", min=MIN_SUBSTEP)]
+    params = _param_vars(plant.params) + state_parameters(n, q0)
     inputs = _joint_vars("tau", n, "joint torque", "N.m")
     outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
                + _plane_vars("ee", axes, "EE position", "m") + _plane_vars("ee_v", axes, "EE velocity", "m/s")
@@ -67,7 +78,7 @@ def plant_spec(plant: PlantSystem | None = None, model_identifier="rnsfmu_plant"
     p = ca.SX.sym("p", len(params))
     t, h = ca.SX.sym("t"), ca.SX.sym("h")
     q = p[:nq]
-    init = ca.Function("plant_init", [p], [ca.vertcat(p[nq:nq + 2 * n], ca.DM.zeros(n))], ["p"], ["x0"])
+    init = plant_init(n, nq, len(params))
     step = ca.Function("plant_step", [x, u, p, t, h], [ca.vertcat(f["rk4"](x[:2 * n], u, q, h), u)],
                        ["x", "u", "p", "t", "h"], ["x_next"])
     y = f["outputs"](x[:2 * n], x[2 * n:], q)

@@ -23,7 +23,7 @@ from ..controller.path import N_SEGMENTS, OUTPUTS as PATH_OUTPUTS, build_path, p
 from ..controller.spatial_task import SpatialTaskController
 from ..plant.description import ArmDescription
 from ..plant.table import TablePlant
-from .models import MIN_SUBSTEP, _joint_vars, _param_vars
+from .models import _joint_vars, _param_vars, plant_init, state_parameters
 from .spec import FmuSpec, Variable
 
 XYZ = "xyz"
@@ -52,13 +52,7 @@ def table_plant_spec(plant: TablePlant, model_identifier: str) -> FmuSpec:
     n, desc = plant.n, plant.desc
     f = plant.functions()
     q0 = desc.q0 if desc.q0 is not None else np.zeros(n)
-    params = _param_vars(plant.params)
-    params += [Variable(f"theta0[{k}]", float(q0[k - 1]), "rad", f"initial joint angle, joint {k}",
-                        variability="fixed") for k in range(1, n + 1)]
-    params += [Variable(f"theta_dot0[{k}]", 0.0, "rad/s", f"initial joint velocity, joint {k}", variability="fixed")
-               for k in range(1, n + 1)]
-    params += [Variable("substep", 1.0e-4, "s", "largest RK4 substep of the internal integrator",
-                        variability="fixed", min=MIN_SUBSTEP)]
+    params = _param_vars(plant.params) + state_parameters(n, q0)
     inputs = _joint_vars("tau", n, "joint torque", "N.m")
     outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
                + _xyz("ee", "TCP position", "m") + _xyz("ee_v", "TCP velocity", "m/s")
@@ -73,7 +67,7 @@ def table_plant_spec(plant: TablePlant, model_identifier: str) -> FmuSpec:
     u, p = ca.SX.sym("u", n), ca.SX.sym("p", len(params))
     t, h = ca.SX.sym("t"), ca.SX.sym("h")
     q = p[:nq]
-    init = ca.Function("plant_init", [p], [ca.vertcat(p[nq:nq + 2 * n], ca.DM.zeros(n))], ["p"], ["x0"])
+    init = plant_init(n, nq, len(params))
     # the step stays an MX graph: it calls the plant's compact rk4/ODE Functions instead of inlining them
     xm, um, pm = ca.MX.sym("x", 3 * n), ca.MX.sym("u", n), ca.MX.sym("p", len(params))
     tm, hm = ca.MX.sym("t"), ca.MX.sym("h")

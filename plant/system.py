@@ -49,7 +49,23 @@ def environment_parameters(desc: ArmDescription, radius=0.5, stiffness=5.0e4, da
     ]
 
 
-class PlantSystem:
+class ArmPlant:
+    """What every plant shares: the arm's parameters then the environment's, as one flat vector ``q``."""
+
+    def _set_parameters(self, env_params: list[Parameter]) -> None:
+        self.env_params = env_params
+        self.params = list(self.arm.layout.parameters) + env_params
+        self.names = [p.name for p in self.params]
+        self.values = np.array([p.value for p in self.params])
+        self.nq = len(self.params)
+        self._functions = None
+
+    def vector(self, **overrides) -> np.ndarray:
+        """The default parameter vector with entries replaced by name (dots may be written ``__``)."""
+        return override(self.params, overrides, "plant")
+
+
+class PlantSystem(ArmPlant):
     """The arm plus the surface; ``params`` lists arm then environment parameters."""
 
     def __init__(self, desc: ArmDescription, **environment):
@@ -59,16 +75,7 @@ class PlantSystem:
         self.arm = ArmModel(desc)
         self.n = desc.n
         self.plane = list(desc.plane)
-        self.env_params = environment_parameters(desc, **environment)
-        self.params = list(self.arm.layout.parameters) + self.env_params
-        self.names = [p.name for p in self.params]
-        self.values = np.array([p.value for p in self.params])
-        self.nq = len(self.params)
-        self._functions = None
-
-    def vector(self, **overrides) -> np.ndarray:
-        """The default parameter vector with entries replaced by name (dots may be written ``__``)."""
-        return override(self.params, overrides, "plant")
+        self._set_parameters(environment_parameters(desc, **environment))
 
     def split(self, q):
         na = self.arm.np

@@ -23,8 +23,9 @@ import numpy as np
 
 from .description import ArmDescription, DescriptionError
 from .dynamics import ArmModel
-from .parameters import POSITIVE_STIFFNESS, Parameter, override
+from .parameters import POSITIVE_STIFFNESS, Parameter
 from .recursive import RecursiveArm, _cross
+from .system import ArmPlant
 
 S_MIN = 1e-12        # m/s, regularises |v_t| at rest
 
@@ -73,7 +74,7 @@ def plane_contact(pos, vel, env):
             "delta_dot": delta_dot, "n": n}
 
 
-class TablePlant:
+class TablePlant(ArmPlant):
     """The spatial arm with its TCP in contact with a plane; ``params`` lists arm then environment parameters."""
 
     OUTPUTS = ["theta", "theta_dot", "ee_pos", "ee_vel", "f_normal", "f_contact", "base_wrench", "kinetic_energy",
@@ -90,15 +91,7 @@ class TablePlant:
             q0 = desc.q0 if desc.q0 is not None else np.zeros(desc.n)
             ee = self.arm.functions()["ee"](q0, self.arm.layout.values)
             environment["point"] = np.array(ee[0]).ravel()
-        self.env_params = table_parameters(**environment)
-        self.params = list(self.arm.layout.parameters) + self.env_params
-        self.names = [p.name for p in self.params]
-        self.values = np.array([p.value for p in self.params])
-        self.nq = len(self.params)
-        self._functions = None
-
-    def vector(self, **overrides) -> np.ndarray:
-        return override(self.params, overrides, "plant")
+        self._set_parameters(table_parameters(**environment))
 
     def _env(self, q):
         na = self.arm.np

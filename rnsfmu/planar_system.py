@@ -25,7 +25,7 @@ import numpy as np
 
 from .scenarios import plant_system
 from .ssp import sspxml
-from .ssp.sspxml import Component, Connector, Parameter, ParameterSet, SSPError, System
+from .ssp.sspxml import SSPError
 
 COMPONENTS = ("trajectory", "controller", "plant")          # data-flow order, also the SSD's element order
 TRAJECTORY_FMU = "rnsfmu_trajectory"
@@ -65,69 +65,26 @@ def parameter_values(scenario) -> dict[str, dict[str, float]]:
     return {"trajectory": trajectory, "controller": controller, "plant": plant}
 
 
-def _interface(fmu: Path):
-    from fmpy import read_model_description
-    try:
-        return read_model_description(str(fmu), validate=False)
-    except Exception as e:  # noqa: BLE001 - fmpy raises plain Exceptions
-        raise SSPError(f"{fmu}: cannot read modelDescription.xml: {e}") from None
-
-
-def _param(var, value, where: str) -> Parameter:
-    if var.causality not in ("parameter", "input"):
-        raise SSPError(f"{where}: {var.name!r} is a {var.causality}, not a parameter or an input")
-    if var.type == "Boolean":
-        return Parameter(var.name, "Boolean", bool(value))
-    if var.type == "Integer":
-        return Parameter(var.name, "Integer", int(round(value)))
-    return Parameter(var.name, "Real", float(value), var.unit or None)
-
-
-def system(scenario, fmus: dict[str, Path]) -> tuple[System, dict[str, bytes]]:
-    """The System and the .ssv documents (archive name -> bytes) of one resolved scenario."""
-    s = scenario
-    values = parameter_values(s)
-    comps, ssvs = [], {}
-    for name in COMPONENTS:
-        md = _interface(fmus[name])
-        by_name = {v.name: v for v in md.modelVariables}
-        connectors = [Connector(v.name, v.causality, v.type, (v.unit or None) if v.type == "Real" else None)
-                      for v in md.modelVariables if v.causality in ("input", "output")]
-        params = []
-        for pname, value in values[name].items():
-            if pname not in by_name:
-                raise SSPError(f"{fmus[name]}: scenario {s.name!r} sets {name} parameter {pname!r}, which the FMU "
-                               f"does not have")
-            params.append(_param(by_name[pname], value, f"{fmus[name]}"))
-        ssv = f"resources/{name}.ssv"
-        ssvs[ssv] = sspxml.ssv_bytes(ParameterSet(s.name, params, f"{name} parameters of scenario {s.name}"))
-        comps.append(Component(name, f"resources/{fmus[name].name}", connectors, [ssv]))
-    n = len(s.theta0)
-    axes = ["xyz"[i] for i in plant_system(s.arm).desc.plane]
-    sysd = System(s.name, comps, connections(n, axes), s.description or s.name, 0.0, s.stop_time, s.sampling_period)
-    return sysd, ssvs
-
-
-def build_ssp(scenario, fmu_dir, out_dir, **overrides) -> Path:
-    """Pack ``<out_dir>/<scenario name>.ssp`` for ``scenario`` (a name for ``load_scenario`` or a Scenario)."""
-    from .scenarios import load_scenario
-    s = load_scenario(scenario, **overrides) if isinstance(scenario, str) else scenario
+def _fmus(s, fmu_dir) -> dict[str, Path]:
     fmu_dir = Path(fmu_dir)
     fmus = {}
     for comp, mid in fmu_identifiers(s.controller).items():
         f = fmu_dir / f"{mid}.fmu"
         if not f.is_file():
             raise SSPError(f"{f}: no such FMU (the {comp} of scenario {s.name!r}); build them with "
-                           f"`rnsfmu build --out {fmu_dir}`")
+                           f"`rnsfmu build --out {fmu_dir.parent}`")
         fmus[comp] = f
-    sysd, ssvs = system(s, fmus)
-    ssd = sspxml.ssd_bytes(sysd)
-    sspxml.parse(ssd, sspxml.SSD_NAME, "ssd")          # never write an invalid document
-    for name, data in ssvs.items():
-        sspxml.parse(data, name, "ssv")
-    resources = dict(ssvs)
-    resources.update({c.source: fmus[c.name] for c in sysd.components})
-    return sspxml.write_ssp(Path(out_dir) / f"{s.name}.ssp", ssd, resources)
+    return fmus
+
+
+def build_ssp(scenario, fmu_dir, out_dir, **overrides) -> Path:
+    """Pack ``<out_dir>/<scenario name>.ssp`` for ``scenario`` (a name for ``load_scenario`` or a Scenario)."""
+    from .scenarios import load_scenario
+    s = load_scenario(scenario, **overrides) if isinstance(scenario, str) else scenario
+    axes = ["xyz"[i] for i in plant_system(s.arm).desc.plane]
+    return sspxml.pack_fmus(Path(out_dir) / f"{s.name}.ssp", s.name, _fmus(s, fmu_dir), parameter_values(s),
+                            connections(len(s.theta0), axes), s.description or s.name, 0.0, s.stop_time,
+                            s.sampling_period)
 
 
 # --------------------------------------------------------------------------- recorded signals -> Table

@@ -18,7 +18,7 @@ from .fmu.spatial_models import identifiers
 from .metrics import Table
 from .spatial_study import add_derived, record_columns
 from .ssp import sspxml
-from .ssp.sspxml import Component, Connector, Parameter, ParameterSet, SSPError, System
+from .ssp.sspxml import SSPError
 
 COMPONENTS = ("path", "controller", "plant")
 XYZ = "xyz"
@@ -50,22 +50,6 @@ def parameter_values(s) -> dict[str, dict[str, float]]:
     return {"path": dict(zip(s.trajectory_names, map(float, s.w))), "controller": controller, "plant": plant}
 
 
-def _interface(fmu: Path):
-    from fmpy import read_model_description
-    try:
-        return read_model_description(str(fmu), validate=False)
-    except Exception as e:  # noqa: BLE001 - fmpy raises plain Exceptions
-        raise SSPError(f"{fmu}: cannot read modelDescription.xml: {e}") from None
-
-
-def _param(var, value) -> Parameter:
-    if var.type == "Boolean":
-        return Parameter(var.name, "Boolean", bool(value))
-    if var.type == "Integer":
-        return Parameter(var.name, "Integer", int(round(value)))
-    return Parameter(var.name, "Real", float(value), var.unit or None)
-
-
 def build_spatial_ssp(s, fmu_dir, out_dir) -> Path:
     """Pack ``<out_dir>/<s.name>.ssp`` for the resolved spatial scenario ``s``."""
     fmu_dir = Path(fmu_dir)
@@ -73,34 +57,12 @@ def build_spatial_ssp(s, fmu_dir, out_dir) -> Path:
     for comp, mid in fmu_identifiers(s).items():
         f = fmu_dir / f"{mid}.fmu"
         if not f.is_file():
-            raise SSPError(f"{f}: no such FMU (the {comp} of scenario {s.name!r}); build them with "
-                           f"`rnsfmu build --arm {s.arm} --out {fmu_dir.parent}`")
+            raise SSPError(f"{f}: no such FMU (the {comp} of scenario {s.name!r}); `rnsfmu run {s.name}` builds "
+                           f"them (or `rnsfmu build --arm NAME` / `--urdf ...`)")
         fmus[comp] = f
-    values = parameter_values(s)
-    comps, ssvs = [], {}
-    for name in COMPONENTS:
-        md = _interface(fmus[name])
-        by_name = {v.name: v for v in md.modelVariables}
-        connectors = [Connector(v.name, v.causality, v.type, (v.unit or None) if v.type == "Real" else None)
-                      for v in md.modelVariables if v.causality in ("input", "output")]
-        params = []
-        for pname, value in values[name].items():
-            if pname not in by_name or by_name[pname].causality != "parameter":
-                raise SSPError(f"{fmus[name]}: scenario {s.name!r} sets {name} parameter {pname!r}, which the FMU "
-                               f"does not have")
-            params.append(_param(by_name[pname], value))
-        ssv = f"resources/{name}.ssv"
-        ssvs[ssv] = sspxml.ssv_bytes(ParameterSet(s.name, params, f"{name} parameters of scenario {s.name}"))
-        comps.append(Component(name, f"resources/{fmus[name].name}", connectors, [ssv]))
-    system = System(s.name, comps, connections(len(s.theta0)), s.description or s.name, 0.0, s.stop_time,
-                    s.sampling_period)
-    ssd = sspxml.ssd_bytes(system)
-    sspxml.parse(ssd, sspxml.SSD_NAME, "ssd")          # never write an invalid document
-    for name, data in ssvs.items():
-        sspxml.parse(data, name, "ssv")
-    resources = dict(ssvs)
-    resources.update({c.source: fmus[c.name] for c in system.components})
-    return sspxml.write_ssp(Path(out_dir) / f"{s.name}.ssp", ssd, resources)
+    return sspxml.pack_fmus(Path(out_dir) / f"{s.name}.ssp", s.name, fmus, parameter_values(s),
+                            connections(len(s.theta0)), s.description or s.name, 0.0, s.stop_time,
+                            s.sampling_period)
 
 
 def table(raw, arm: str) -> Table:

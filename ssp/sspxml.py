@@ -301,3 +301,54 @@ def unit_signature(unit: str) -> tuple:
     a = base_unit_attributes(unit)
     return tuple(int(a.get(k, 0)) for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad")) + (
         float(a.get("factor", 1.0)), float(a.get("offset", 0.0)))
+
+
+# --------------------------------------------------------------------------- a system of FMU files
+
+def _interface(fmu: Path):
+    from fmpy import read_model_description
+    try:
+        return read_model_description(str(fmu), validate=False)
+    except Exception as e:  # noqa: BLE001 - fmpy raises plain Exceptions
+        raise SSPError(f"{fmu}: cannot read modelDescription.xml: {e}") from None
+
+
+def _binding(var, value, where: str) -> Parameter:
+    if var.causality != "parameter":
+        raise SSPError(f"{where}: {var.name!r} is a {var.causality}, not a parameter")
+    if var.type == "Boolean":
+        return Parameter(var.name, "Boolean", bool(value))
+    if var.type == "Integer":
+        return Parameter(var.name, "Integer", int(round(value)))
+    return Parameter(var.name, "Real", float(value), var.unit or None)
+
+
+def pack_fmus(path, name: str, fmus: dict, values: dict, connections, description: str = "",
+              start_time: float = 0.0, stop_time: float | None = None, step_size: float | None = None) -> Path:
+    """Write the archive ``path`` of the system ``name``: one component per entry of ``fmus`` (component ->
+    .fmu file, in data-flow order), typed connectors from each FMU's modelDescription, one parameter set
+    ``resources/<component>.ssv`` of ``values[component]`` ({parameter name: value}), the ``connections``.
+    Every document is checked against the SSP 1.0 XSDs before the archive is written."""
+    comps, ssvs = [], {}
+    for comp, fmu in fmus.items():
+        fmu = Path(fmu)
+        md = _interface(fmu)
+        by_name = {v.name: v for v in md.modelVariables}
+        connectors = [Connector(v.name, v.causality, v.type, (v.unit or None) if v.type == "Real" else None)
+                      for v in md.modelVariables if v.causality in ("input", "output")]
+        params = []
+        for pname, value in values.get(comp, {}).items():
+            if pname not in by_name:
+                raise SSPError(f"{fmu}: system {name!r} sets {comp} parameter {pname!r}, which the FMU does not have")
+            params.append(_binding(by_name[pname], value, str(fmu)))
+        ssv = f"resources/{comp}.ssv"
+        ssvs[ssv] = ssv_bytes(ParameterSet(name, params, f"{comp} parameters of {name}"))
+        comps.append(Component(comp, f"resources/{fmu.name}", connectors, [ssv]))
+    system = System(name, comps, list(connections), description or name, start_time, stop_time, step_size)
+    ssd = ssd_bytes(system)
+    parse(ssd, SSD_NAME, "ssd")                       # never write an invalid document
+    for ssv, data in ssvs.items():
+        parse(data, ssv, "ssv")
+    resources = dict(ssvs)
+    resources.update({c.source: Path(fmus[c.name]) for c in system.components})
+    return write_ssp(path, ssd, resources)

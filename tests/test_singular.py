@@ -9,10 +9,6 @@
 from __future__ import annotations
 
 import math
-import shutil
-import subprocess
-import sys
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -26,7 +22,7 @@ from rnsfmu.refsim import controller_function, sample_function, simulate
 from rnsfmu.scenarios import load_scenario, scenario_names
 from rnsfmu import planar_system as study
 from rnsfmu.planar_system import build_ssp
-from rnsfmu.ssp import runner
+from helpers import container_fmu, explicit_parameter_set, simulate_in_child
 
 STRETCHED = [0.0, 0.0, 0.0]
 SINGULAR = {"stretched": STRETCHED, "stretched, turned": [0.7, 0.0, 0.0], "folded elbow": [0.5, math.pi, 0.0],
@@ -263,17 +259,10 @@ def test_fmpy_simulate_ssp_runs_the_study(study_ssp, name, record):
     angles end 0.14 rad (RNS-C) / 0.12 rad (OS-C) away from ours.
     """
     from fmpy.ssp.simulation import simulate_ssp
-    from fmpy.ssp.ssd import Parameter, ParameterSet
     s = load_scenario(name)
     path = study_ssp[name]
-    with tempfile.TemporaryDirectory() as tmp:
-        info = runner.load(path, tmp)
-    ps = ParameterSet(name="explicit")
-    for comp in info.components:
-        for b in comp.parameters:
-            # typed values: fmpy's set_value turns the *string* 'false' into True (value != 0.0)
-            ps.parameters.append(Parameter(name=f"{comp.name}.{b.name}", type=b.type, value=b.value))
-    res = simulate_ssp(str(path), stop_time=s.stop_time, step_size=s.sampling_period, parameter_set=ps)
+    res = simulate_ssp(str(path), stop_time=s.stop_time, step_size=s.sampling_period,
+                       parameter_set=explicit_parameter_set(path))
     assert len(res) == s.n_samples and res["time"][-1] == pytest.approx(s.stop_time - s.sampling_period)
     assert all(np.all(np.isfinite(res[c])) for c in res.dtype.names)
     th = np.stack([res[f"plant.theta[{k}]"] for k in (1, 2, 3)], 1)
@@ -296,25 +285,6 @@ def test_fmpy_simulate_ssp_runs_the_study(study_ssp, name, record):
                                     "|theta - Jacobi ref| at 6 s": joint})
 
 
-def _container(ssp: Path, work: Path, s) -> Path:
-    """A container FMU (fmu-manipulation-toolbox) of the study's .ssp: it reads the SSD (components and
-    connections) but not the .ssv files, so the parameter sets become start values of the embedded FMUs."""
-    from fmpy import read_model_description
-    from fmu_manipulation_toolbox.assembly import Assembly
-    shutil.copy(ssp, work / ssp.name)
-    asm = Assembly(Path(ssp.name), fmu_directory=work, default_step_size=s.sampling_period)
-    by_id = {Path(f).stem: f for f in asm.root.fmu_names_list}
-    ids = study.fmu_identifiers(s.controller)
-    for comp, vals in study.parameter_values(s).items():
-        types = {v.name: v.type for v in read_model_description(
-            str(work / ssp.with_suffix(".dir").name / f"{ids[comp]}.fmu")).modelVariables}
-        for k, v in vals.items():
-            text = {"Real": repr(float(v)), "Integer": str(int(round(v))), "Boolean": "true" if v else "false"}
-            asm.root.add_start_value(by_id[ids[comp]], k, text[types[k]])
-    asm.make_fmu()
-    return work / ssp.with_suffix(".fmu").name
-
-
 @pytest.mark.parametrize("name", ["study1-rns", "study1-os"])
 def test_fmu_container_runs_the_study(study_ssp, tmp_path, name):
     """The container FMU of the study run by fmpy.simulate_fmu for 6 s at 1 ms. The container cuts the loop
@@ -324,18 +294,11 @@ def test_fmu_container_runs_the_study(study_ssp, tmp_path, name):
     the plant's initial outputs and steps the FMUs in parallel (Jacobi), so the run equals our Jacobi reference
     (measured 5e-14 rad, 6e-11 N)."""
     s = load_scenario(name)
-    fmu = _container(study_ssp[name], tmp_path, s)
+    fmu = container_fmu(study_ssp[name], tmp_path, s.sampling_period, study.fmu_identifiers(s.controller),
+                        study.parameter_values(s))
     # in a fresh process: the container dlopens embedded FMU libraries named like the ones this test session has
     # loaded already (rnsfmu_plant.so, ...); in the full suite that crashed fmi2Instantiate (segmentation fault)
-    out = tmp_path / "result.npy"
-    code = ("import sys, numpy as np; from fmpy import read_model_description, simulate_fmu; "
-            "f, T, h, out = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), sys.argv[4]; "
-            "loc = [v.name for v in read_model_description(f).modelVariables if v.causality == 'local']; "
-            "np.save(out, simulate_fmu(f, stop_time=T, step_size=h, output_interval=h, output=loc))")
-    run = subprocess.run([sys.executable, "-c", code, str(fmu), repr(s.stop_time), repr(s.sampling_period), str(out)],
-                         capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr[-2000:]
-    res = np.load(out)
+    res = simulate_in_child(fmu, s.stop_time, s.sampling_period, tmp_path / "result.npy")
     assert len(res) == s.n_samples + 1 and res["time"][-1] == pytest.approx(s.stop_time)
     assert all(np.all(np.isfinite(res[c])) for c in res.dtype.names)
     th = np.stack([res[f"rnsfmu_plant.theta[{k}]"] for k in (1, 2, 3)], 1)
