@@ -909,6 +909,12 @@ def cmd_analyze(args) -> int:
     import sys
     from .scenarios import parse_assignment
     overrides = dict(parse_assignment(a) for a in (args.assignments or []))
+    from .scenarios import scenario_family
+    if not args.scenario.endswith(".ssp") and scenario_family(args.scenario) == "spatial":
+        print(f"rnsfmu: error: scenario {args.scenario!r} is spatial: the linear analysis is of the planar "
+              f"studies' sampled loop (its task frame and 2-D mobility tensors); run it on a planar scenario",
+              file=sys.stderr)
+        return 2
     try:
         analyze(args.scenario, args.out, delay=True if args.delay else None, damping=args.damping,
                 plots=not args.no_plots, maps=not args.no_maps, **overrides)

@@ -6,10 +6,11 @@ listed in ``SUBCOMMANDS``; each imports its module only when it runs):
 * ``rnsfmu run SCENARIO|FILE.ssp [--engine fmpy|libcosim|reference] [--out DIR] [--delay]
   [--set NAME=VALUE ...] [--scenarios-file FILE.toml]`` writes DIR/NAME.csv (the recorded table) and
   DIR/NAME.json (the metrics);
-* ``rnsfmu report [--engine ENGINE] [--out DIR]`` runs every scenario, prints one table
-  beside the paper's figures and writes the plots like Figs. 4-8;
-* ``rnsfmu build``, ``export-c``, ``bench``, ``analyze``: the FMUs, the C export, the benchmark,
-  the linear analysis.
+* ``rnsfmu report [--engine ENGINE] [--out DIR]`` runs every planar scenario, prints one table
+  beside the paper's figures and writes the plots like Figs. 4-8; ``--spatial`` (or panda-* names in
+  ``--scenarios``) the spatial study, ``--sampling``, ``--m0-sweep`` its extra runs;
+* ``rnsfmu build [--arm NAME | --urdf FILE --root LINK --tip LINK]``, ``export-c``, ``bench``, ``analyze``:
+  the FMUs (planar, or of a spatial arm), the C export, the benchmark, the linear analysis.
 
 Engines: ``ENGINES`` maps a name to ``fn(scenario, out_dir, delay=..., progress=...) -> Table``:
 ``fmpy`` (default; the scenario's .ssp on the project's fmpy runner, Gauss-Seidel or Jacobi with

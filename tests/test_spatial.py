@@ -385,3 +385,9 @@ def test_torque_saturation_clips_and_flags():
     out = dict(zip(f.name_out(), f(*args, c, p)))
     tau = np.array(out["tau"]).ravel()
     assert np.allclose(tau, np.clip(free, -5, 5)) and float(out["saturated"]) == 1.0 and np.abs(free).max() > 5
+
+
+def test_analyze_refuses_a_spatial_scenario(capsys, tmp_path):
+    from rnsfmu.cli import main
+    assert main(["analyze", "panda-rns", "--out", str(tmp_path)]) == 2
+    assert "is spatial" in capsys.readouterr().err
