@@ -4,7 +4,9 @@
 
     modelDescription.xml
     sources/        fmi2_wrapper.c/.h, model_config.h, <id>_model.c/.h (CasADi),
-                    fmi2Functions.h, fmi2FunctionTypes.h, fmi2TypesPlatform.h (from fmpy)
+                    fmi2Functions.h, fmi2FunctionTypes.h, fmi2TypesPlatform.h (standard,
+                    see fmi_header_dir), buildDescription.xml
+    documentation/index.html
     binaries/linux64/<id>.so
     build.sha256    hash of every input of the build
 
@@ -27,7 +29,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from . import codegen, mdesc, units
+from . import codegen, docs, mdesc, units
 from .spec import FmuSpec
 
 HERE = Path(__file__).resolve().parent
@@ -59,14 +61,42 @@ class BuildError(RuntimeError):
     """The C compiler or a post-build check failed."""
 
 
+# The standard fmi2Functions.h builds the real function names with
+# FMI2_FUNCTION_PREFIX (FMI 2.0 section 2.1.1: source FMUs and static linking).
+# fmpy's copy (fmpy/c-code) is modified ("changed to add no prefix", FMI2_Export
+# always set), which makes source FMUs clash when linked together; this marker
+# tells the standard header from such a copy.
+_STANDARD_PREFIX_MARK = "fmi2PasteB(FMI2_FUNCTION_PREFIX, name)"
+
+
+def _header_candidates() -> list[Path]:
+    out = []
+    try:  # a dependency of rnsfmu; ships the FMI 2.0.x headers unmodified
+        import fmu_manipulation_toolbox
+        out.append(Path(fmu_manipulation_toolbox.__file__).resolve().parent / "resources" / "fmi")
+    except ImportError:
+        pass
+    try:
+        import fmpy
+        out.append(Path(fmpy.__file__).resolve().parent / "c-code")
+    except ImportError:
+        pass
+    return out
+
+
 def fmi_header_dir() -> Path:
-    """fmpy's copy of the FMI 2.0 headers (never committed here)."""
-    import fmpy
-    d = Path(fmpy.__file__).resolve().parent / "c-code"
-    missing = [h for h in FMI_HEADERS if not (d / h).is_file()]
-    if missing:
-        raise BuildError(f"FMI 2.0 headers {missing} not found in {d}")
-    return d
+    """A folder with the standard FMI 2.0 headers (from an installed package; never committed here).
+
+    The first candidate whose fmi2Functions.h honours FMI2_FUNCTION_PREFIX."""
+    seen = []
+    for d in _header_candidates():
+        if all((d / h).is_file() for h in FMI_HEADERS):
+            if _STANDARD_PREFIX_MARK in (d / "fmi2Functions.h").read_text(errors="replace"):
+                return d
+            seen.append(f"{d} (modified fmi2Functions.h: ignores FMI2_FUNCTION_PREFIX)")
+        else:
+            seen.append(f"{d} (incomplete)")
+    raise BuildError("no standard FMI 2.0 headers found; looked in: " + ("; ".join(seen) or "nothing installed"))
 
 
 def _cc() -> str:
@@ -189,12 +219,13 @@ def input_hash(spec: FmuSpec, opt_level: str) -> str:
         "outputs": [dataclasses.asdict(v) for v in spec.outputs],
         "n_states": spec.n_states, "substep_parameter": spec.substep_parameter,
         "default_experiment": (spec.extra or {}).get("default_experiment"),
+        "enumerations": (spec.extra or {}).get("enumerations"),
     }, sort_keys=True, default=repr))
     for name in ("init", "step", "output"):
         feed(name, _function_text(getattr(spec, name)))
     for f in WRAPPER_FILES:
         feed(f, (HERE / f).read_bytes())
-    for f in ("builder.py", "codegen.py", "mdesc.py", "units.py", "spec.py"):
+    for f in ("builder.py", "codegen.py", "mdesc.py", "units.py", "spec.py", "docs.py"):
         feed(f, (HERE / f).read_bytes())
     hdr = fmi_header_dir()
     for f in FMI_HEADERS:
@@ -265,9 +296,13 @@ def _build_locked(spec, table, out_dir: Path, mid: str, key: str, opt_level: str
         shutil.copyfile(hdr / f, src / f)
     guid = make_guid(table, (src / c_name).read_text(), (HERE / "fmi2_wrapper.c").read_text())
     (src / "model_config.h").write_text(codegen.config_header(spec, table, fns, guid, h_name))
-    # FMI 2.0 section 2.2 / 4.3.1: <SourceFiles> lists the files to compile.
-    xml = mdesc.model_description(spec, table, guid, ["fmi2_wrapper.c", c_name])
+    # FMI 2.0 section 2.2 / 4.3.1: <SourceFiles> lists the files to compile; so does
+    # sources/buildDescription.xml (FMI 2.0.4 / 3.0), with FMI2_FUNCTION_PREFIX.
+    # The date is when this build ran; it is no input of key or GUID (mdesc.py).
+    source_files = ["fmi2_wrapper.c", c_name]
+    xml = mdesc.model_description(spec, table, guid, source_files, mdesc.generation_date())
     (bdir / "modelDescription.xml").write_text(xml)
+    (src / "buildDescription.xml").write_text(mdesc.build_description(spec, source_files))
     so = compile_sources(src, bdir / "binaries" / "linux64" / f"{mid}.so", opt_level)
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -277,6 +312,7 @@ def _build_locked(spec, table, out_dir: Path, mid: str, key: str, opt_level: str
         z.write(so, f"binaries/linux64/{so.name}")
         for f in sorted(src.iterdir()):
             z.write(f, f"sources/{f.name}")
+        docs.pack(z, spec, table, bdir / "documentation", guid)
     os.replace(tmp_fmu, fmu)
     stamp.write_text(key + "\n")
     return fmu

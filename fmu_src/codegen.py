@@ -76,6 +76,78 @@ def _variability(kind: str, v: Variable) -> str:
     return v.variability if v.type == "Real" else "discrete"
 
 
+@dataclass(frozen=True)
+class Enumeration:
+    """An option variable shown as an FMI 2.0 Enumeration (an Integer inside the FMU)."""
+    type_name: str                             # the SimpleType's name (declaredType)
+    items: tuple[tuple[str, int, str], ...]    # (name, value, description), values min, min + 1, ..., max
+    description: str = ""
+
+    @property
+    def min(self) -> int:
+        return self.items[0][1]
+
+    @property
+    def max(self) -> int:
+        return self.items[-1][1]
+
+
+def enumerations(spec: FmuSpec) -> dict[str, Enumeration]:
+    """``spec.extra["enumerations"]``, checked: variable name -> :class:`Enumeration`.
+
+    The spec declares ``{variable name: (type name, [(item name, value, description), ...])}``
+    (or ``{"type": ..., "items": [...], "description": ...}``) for Integer parameters or
+    inputs. The item values must be consecutive integers (sorted here) containing the start
+    value, and any min/max of the variable must be those of the items: the wrapper checks
+    an Enumeration as the Integer it is, by its range, so the range must be the item set."""
+    raw = (spec.extra or {}).get("enumerations") or {}
+    by_name = {v.name: (kind, v) for kind, vs in zip(KINDS, (spec.parameters, spec.inputs, spec.outputs))
+               for v in vs}
+    out: dict[str, Enumeration] = {}
+    for name, decl in raw.items():
+        if name not in by_name:
+            raise SpecError(f"enumeration {name!r}: no such variable")
+        kind, v = by_name[name]
+        if isinstance(decl, dict):
+            type_name, items, text = decl.get("type"), decl.get("items"), decl.get("description", "")
+        else:
+            type_name, items, text = (tuple(decl) + ("",))[:3]
+        where = f"{kind} {name}: enumeration {type_name!r}"
+        if v.type != "Integer" or kind == "output":
+            raise SpecError(f"{where} needs an Integer parameter or input (it is a {v.type} {kind})")
+        if not isinstance(type_name, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.]*", type_name):
+            raise SpecError(f"{where}: the type name must be an identifier")
+        norm = []
+        for item in items or ():
+            if len(item) not in (2, 3):
+                raise SpecError(f"{where}: an item is (name, value[, description]), not {item!r}")
+            iname, value, idesc = (tuple(item) + ("",))[:3]
+            if not isinstance(iname, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", iname):
+                raise SpecError(f"{where}: item name {iname!r} is not an identifier")
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise SpecError(f"{where}: item {iname} has value {value!r}, not an int")
+            if any(ch in str(idesc) for ch in '\n'):
+                raise SpecError(f"{where}: item {iname}: one-line description expected")
+            norm.append((iname, value, str(idesc)))
+        norm.sort(key=lambda it: it[1])
+        values = [it[1] for it in norm]
+        if not norm or values != list(range(values[0], values[0] + len(values))):
+            raise SpecError(f"{where}: item values {values} must be consecutive integers (at least one)")
+        if len({it[0] for it in norm}) != len(norm):
+            raise SpecError(f"{where}: duplicate item names")
+        if v.start is None or float(v.start) not in values:
+            raise SpecError(f"{where}: start {v.start!r} is not an item value {values}")
+        for bname, b, want in (("min", v.min, values[0]), ("max", v.max, values[-1])):
+            if b is not None and float(b) != want:
+                raise SpecError(f"{where}: {bname} {b!r} differs from the items' {want}")
+        out[name] = Enumeration(type_name, tuple(norm), str(text))
+    types: dict[str, Enumeration] = {}
+    for e in out.values():
+        if types.setdefault(e.type_name, e) != e:
+            raise SpecError(f"enumeration type {e.type_name!r} declared twice with different items")
+    return out
+
+
 def validate(spec: FmuSpec) -> list[Row]:
     """Check the spec against the contract of spec.py; return the variable table."""
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", spec.model_identifier or ""):
@@ -106,6 +178,7 @@ def validate(spec: FmuSpec) -> list[Row]:
     _check_fn(spec.init, "init", [np_], [nx])
     _check_fn(spec.step, "step", [nx, nu, np_, 1, 1], [nx])
     _check_fn(spec.output, "output", [nx, nu, np_, 1], [ny])
+    enumerations(spec)
     if spec.substep_parameter is not None:
         sub = [r for r in table if r.kind == "parameter" and r.var.name == spec.substep_parameter]
         if not sub or sub[0].var.type != "Real":
@@ -253,6 +326,7 @@ def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], 
                   casadi_header: str) -> str:
     """The text of ``model_config.h``."""
     mid = spec.model_identifier
+    enums = enumerations(spec)
     sz = work_sizes(fns)
     sub = -1
     if spec.substep_parameter is not None:
@@ -304,6 +378,8 @@ def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], 
         if r.var.type == "Boolean" and r.kind != "output":
             start = 1.0 if start else 0.0
         lo, hi = _bounds(r)
+        if r.var.name in enums:  # an Enumeration's range is its item set
+            lo, hi = _c_double(enums[r.var.name].min), _c_double(enums[r.var.name].max)
         lines.append(f"    {{{r.vr}u, {kinds[r.kind]}, {r.index}u, {C_TYPES[r.var.type]}, "
                      f"{C_VARIABILITY[r.variability]}, {_c_double(start)}, {lo}, {hi}, "
                      f"{_c_string(r.var.name)}}}, \\")

@@ -39,7 +39,16 @@
  *   Instance layout) is refused before anything else of it is read. FMU states
  *   carry the GUID hash and their owner instance, and are kept in a doubly
  *   linked list of that instance; fmi2FreeInstance frees the ones still open;
- * - never crash the importer: NULL pointers and sizes are checked.
+ * - never crash the importer: NULL pointers and sizes are checked;
+ * - errors and warnings are logged whatever loggingOn says (log_enabled);
+ * - source FMUs link together: with FMI2_FUNCTION_PREFIX defined (to
+ *   "<modelIdentifier>_", as FMI 2.0 section 2.1.1 asks for static linking;
+ *   sources/buildDescription.xml says so), the standard fmi2Functions.h shipped
+ *   in sources/ renames every fmi2 function to <modelIdentifier>_fmi2...; every
+ *   other symbol of this file is static, and those of the CasADi code carry the
+ *   model identifier (codegen.codegen_options), so several FMUs' sources can be
+ *   compiled into one executable. Without it (the shared library of binaries/)
+ *   the names are the plain fmi2 ones.
  */
 #include <math.h>
 #include <stddef.h>
@@ -187,14 +196,36 @@ static void free_snapshot(Instance *S, Snapshot *s);
 
 /* -------------------------------------------------------------- helpers */
 
+/* Which messages reach the logger. FMI 2.0 section 2.1.5 says of loggingOn (in
+ * fmi2Instantiate and fmi2SetDebugLogging) that "debug logging is enabled" when
+ * it is fmi2True and "switched off" otherwise, and of the logger callback that
+ * it is called by the FMU "usually if an fmi2XXX function does not behave as
+ * desired". We read "debug logging" as the optional diagnostic output, here the
+ * trace of calls (category logCalls), and the reason of a refused or failed
+ * call (status fmi2Warning, fmi2Discard, fmi2Error) as the report the logger
+ * exists for, which is not debug output: errors and warnings are passed to the
+ * logger whatever loggingOn and the selected categories say (as the Modelica
+ * Reference-FMUs do), so that an importer that leaves loggingOn = fmi2False
+ * (the default of many tools) still learns why a call returned fmi2Error.
+ * loggingOn and the categories of fmi2SetDebugLogging govern the rest (logCalls).
+ * logStatusError and logStatusWarning are accepted by fmi2SetDebugLogging but
+ * are always on. A NULL logger callback silences everything. */
+static int log_enabled(const Instance *S, unsigned int category)
+{
+    if (S == NULL || S->logger == NULL)
+        return 0;
+    if (category == LOG_ERROR || category == LOG_WARNING)
+        return 1;
+    return S->logging_on && (S->log_categories & category);
+}
+
 static void log_message(Instance *S, fmi2Status status, unsigned int category,
                         const char *fmt, ...)
 {
     char msg[RNS_MSG_MAX];
     va_list ap;
     int idx = category == LOG_ERROR ? 0 : category == LOG_WARNING ? 1 : 2;
-    /* FMI 2.0 section 2.1.5: with loggingOn = fmi2False the logger is never called. */
-    if (S == NULL || S->logger == NULL || !S->logging_on || !(S->log_categories & category))
+    if (!log_enabled(S, category))
         return;
     va_start(ap, fmt);
     vsnprintf(msg, sizeof msg, fmt, ap);
@@ -548,7 +579,8 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     else if (fmuGUID == NULL || strcmp(fmuGUID, CFG_GUID) != 0)
         why = "the GUID does not match the one of this binary (" CFG_GUID ")";
     if (why != NULL) {
-        if (loggingOn && functions->logger != NULL)
+        /* errors are reported whatever loggingOn says (see log_enabled) */
+        if (functions->logger != NULL)
             functions->logger(functions->componentEnvironment,
                               instanceName != NULL ? instanceName : "?", fmi2Error,
                               "logStatusError", "fmi2Instantiate: %s", why);
@@ -556,7 +588,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     }
     S = (Instance *)functions->allocateMemory(1, sizeof(Instance));
     if (S == NULL) {
-        if (loggingOn && functions->logger != NULL)
+        if (functions->logger != NULL)
             functions->logger(functions->componentEnvironment, instanceName, fmi2Error,
                               "logStatusError", "fmi2Instantiate: out of memory");
         return NULL;

@@ -16,14 +16,30 @@ Choices dictated by FMI 2.0 (section numbers of the 2.0.x specification):
   calculated); the Knowns in Initialization Mode are the inputs and the
   variables with ``initial="exact"`` (the parameters), taken from the sparsity
   of ``output(init(p), u, p, t)`` w.r.t. u and p.
+* 2.2.3 an option parameter declared in ``spec.extra["enumerations"]`` (see
+  codegen.enumerations) is an ``<Enumeration declaredType=...>`` variable with a
+  ``<SimpleType>`` of its items in ``<TypeDefinitions>``; inside the FMU it is an
+  Integer (FMI 2.0 sets and gets Enumerations with fmi2SetInteger/fmi2GetInteger),
+  its min/max the first and last item, so the wrapper's range check is the item check.
+* 2.2.1 ``generationDateAndTime``: when this FMU was generated (UTC, or the time of
+  ``SOURCE_DATE_EPOCH`` when set, for reproducible archives). The date is not an
+  input of the build: the GUID is a hash of the variables and the C code and
+  ``build.sha256`` of the build's inputs, neither sees it; a cached build keeps
+  the date of the build that made it (the last time its content changed).
+
+``build_description`` writes ``sources/buildDescription.xml`` (the FMI 3.0 layout,
+which FMI 2.0.4 adopts for FMI 2.0 source FMUs; checked against fmpy's copy of
+fmi3BuildDescription.xsd in the tests).
 """
 from __future__ import annotations
 
+import datetime
+import os
 import xml.etree.ElementTree as ET
 
 import casadi as ca
 
-from .codegen import Row
+from .codegen import Row, enumerations
 from .spec import FmuSpec
 from .units import base_unit_attributes
 
@@ -70,13 +86,31 @@ def dependencies(spec: FmuSpec) -> tuple[dict[int, set[int]], dict[int, set[int]
     return run, init
 
 
-def model_description(spec: FmuSpec, table: list[Row], guid: str, source_files: list[str]) -> str:
+def generation_date(now: datetime.datetime | None = None) -> str:
+    """xs:dateTime of now in UTC, seconds resolution; SOURCE_DATE_EPOCH (an integer) wins when set."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    if now is None and epoch:
+        try:
+            now = datetime.datetime.fromtimestamp(int(epoch), datetime.timezone.utc)
+        except (ValueError, OverflowError, OSError):
+            raise ValueError(f"SOURCE_DATE_EPOCH = {epoch!r} is not a Unix time in seconds") from None
+    now = now or datetime.datetime.now(datetime.timezone.utc)
+    return now.astimezone(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def model_description(spec: FmuSpec, table: list[Row], guid: str, source_files: list[str],
+                      generation_date_and_time: str | None = None) -> str:
+    """The XML text. ``generation_date_and_time`` (xs:dateTime) is written when given."""
     mid = spec.model_identifier
-    root = ET.Element("fmiModelDescription", {
+    attrs = {
         "fmiVersion": "2.0", "modelName": mid, "guid": guid,
         "description": spec.description or mid, "generationTool": "rnsfmu",
-        "variableNamingConvention": "structured",
-    })
+    }
+    if generation_date_and_time:
+        attrs["generationDateAndTime"] = generation_date_and_time
+    attrs["variableNamingConvention"] = "structured"
+    root = ET.Element("fmiModelDescription", attrs)
+    enums = enumerations(spec)
     cs = ET.SubElement(root, "CoSimulation", {
         "modelIdentifier": mid,
         "needsExecutionTool": "false",
@@ -104,6 +138,16 @@ def model_description(spec: FmuSpec, table: list[Row], guid: str, source_files: 
         for unit in units:
             ET.SubElement(ET.SubElement(ud, "Unit", {"name": unit}), "BaseUnit",
                           base_unit_attributes(unit))
+    if enums:
+        td = ET.SubElement(root, "TypeDefinitions")
+        for type_name, items, description in sorted({(e.type_name, e.items, e.description)
+                                                      for e in enums.values()}):
+            st = ET.SubElement(td, "SimpleType", {"name": type_name, "description": description}
+                               if description else {"name": type_name})
+            en = ET.SubElement(st, "Enumeration")
+            for name, value, text in items:
+                ET.SubElement(en, "Item", {"name": name, "value": str(value), "description": text}
+                              if text else {"name": name, "value": str(value)})
     lc = ET.SubElement(root, "LogCategories")
     for name, text in LOG_CATEGORIES.items():
         ET.SubElement(lc, "Category", {"name": name, "description": text})
@@ -126,12 +170,17 @@ def model_description(spec: FmuSpec, table: list[Row], guid: str, source_files: 
             t_attrs["start"] = _num(v.start, v.type)
         if v.type == "Real" and v.unit:
             t_attrs["unit"] = v.unit
-        if v.type != "Boolean":
+        element = v.type
+        if v.name in enums:  # 2.2.3: declaredType first, then the Integer-like attributes
+            e = enums[v.name]
+            element = "Enumeration"
+            t_attrs = {"declaredType": e.type_name, **t_attrs, "min": str(e.min), "max": str(e.max)}
+        elif v.type != "Boolean":
             if v.min is not None:
                 t_attrs["min"] = _num(v.min, v.type)
             if v.max is not None:
                 t_attrs["max"] = _num(v.max, v.type)
-        ET.SubElement(sv, v.type, t_attrs)
+        ET.SubElement(sv, element, t_attrs)
 
     run, init = dependencies(spec)
     ms = ET.SubElement(root, "ModelStructure")
@@ -145,5 +194,29 @@ def model_description(spec: FmuSpec, table: list[Row], guid: str, source_files: 
         for r in outs:
             ET.SubElement(iu, "Unknown", {"index": str(r.vr + 1),
                                           "dependencies": " ".join(map(str, sorted(init.get(r.index, ()))))})
+    ET.indent(root, space="  ")
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+# The preprocessor definition that makes several source FMUs link together.
+PREFIX_MACRO = "FMI2_FUNCTION_PREFIX"
+
+
+def build_description(spec: FmuSpec, source_files: list[str]) -> str:
+    """``sources/buildDescription.xml``: one BuildConfiguration, the C99 files and the prefix macro."""
+    mid = spec.model_identifier
+    root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
+    bc = ET.SubElement(root, "BuildConfiguration", {
+        "modelIdentifier": mid,
+        "description": "The FMI 2.0 co-simulation FMU from its C sources (no platform-specific code; "
+                       "link with the C math library)"})
+    fs = ET.SubElement(bc, "SourceFileSet", {"language": "C99"})
+    for f in source_files:
+        ET.SubElement(fs, "SourceFile", {"name": f})
+    ET.SubElement(fs, "PreprocessorDefinition", {
+        "name": PREFIX_MACRO, "value": f"{mid}_", "optional": "true",
+        "description": "define it when the FMU is compiled into a static library or an executable with other "
+                       f"FMUs (FMI 2.0 section 2.1.1): every fmi2 function becomes {mid}_fmi2...; leave it "
+                       "undefined for a shared library, which exports the plain fmi2 names"})
     ET.indent(root, space="  ")
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"

@@ -1,0 +1,203 @@
+"""``documentation/index.html`` of one FMU, generated from its :class:`FmuSpec`.
+
+What a tool user looks for in the archive (FMI 2.0 section 2.3: ``documentation/index.html``
+is the entry point of the FMU's documentation): what the FMU is, its parameters with
+type, variability, unit, start value, min/max and description (the items of an
+Enumeration), its inputs and outputs, how it is wired in the study it belongs to, what
+``sources/`` holds, and the paper the project implements. Nothing here is written per
+FMU: every line comes from the spec, the variable table and the studies' connection
+lists (``rnsfmu.planar_system`` / ``rnsfmu.spatial_system``, read when the FMU is one
+of their components; ``spec.extra["study"]`` overrides them).
+
+``pack(zipfile, spec, table, folder, guid)`` writes the page into ``folder`` and into
+the archive as ``documentation/index.html`` (the one call of ``build_fmu``).
+"""
+from __future__ import annotations
+
+import html
+import re
+from pathlib import Path
+
+from .codegen import Row, enumerations
+from .spec import FmuSpec
+
+CITATION = ("D. N. Nenchev, R. Okawa, H. Sone, \u201cTask-space dynamics and motion/force control of "
+            "fixed-base manipulators under reaction null-space-based redundancy resolution\u201d, "
+            "Robotica, Cambridge University Press, 2015 (FirstView, published online 17 June 2015), "
+            "pp. 1\u201318")
+DOI = "10.1017/S0263574715000466"
+
+# the component of a study an FMU is, from the end of its model identifier
+_ROLES = (("_rns_controller", "controller"), ("_os_controller", "controller"), ("_controller", "controller"),
+          ("_plant", "plant"), ("_trajectory", "trajectory"), ("_path", "path"))
+Connection = tuple[str, str, str, str]   # (start element, start connector, end element, end connector)
+
+
+def _e(x) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _num(x, typ: str) -> str:
+    if x is None:
+        return ""
+    if typ == "Boolean":
+        return "true" if x else "false"
+    if typ in ("Integer", "Enumeration"):
+        return str(int(x))
+    return repr(float(x))
+
+
+def _study_candidates(n: int, axes: tuple[str, ...]) -> list[tuple[str, str, list[Connection]]]:
+    """(study, data flow in words, connections) of the project's studies for an arm of n joints.
+
+    axes: the planar study's plane axes (from the FMU's base_force_* names)."""
+    out = []
+    try:
+        from .. import planar_system
+        out.append(("the planar study (scenarios of rnsfmu/scenarios.toml)",
+                    "trajectory \u2192 controller \u2194 plant", planar_system.connections(n, axes)))
+    except ImportError:
+        pass
+    try:
+        from .. import spatial_system
+        out.append(("the spatial study (rnsfmu/spatial_scenarios.py)",
+                    "path \u2192 controller \u2194 plant", spatial_system.connections(n)))
+    except ImportError:
+        pass
+    return out
+
+
+def study_wiring(spec: FmuSpec) -> tuple[str, str, str, list[Connection]] | None:
+    """(study, data flow, this FMU's component, the connections it takes part in), or None.
+
+    The component comes from the end of the model identifier (_plant, _controller,
+    _trajectory, _path); a study is chosen when every one of its connections at that
+    component names a variable of this FMU with the right causality (outputs start,
+    inputs end them), the one with most connections when several are (a spatial plant
+    also has the planar study's connectors). The reference generators have no joints: their connections do
+    not depend on the arm's size (n = 1 stands in)."""
+    study = (spec.extra or {}).get("study")
+    if study:
+        return (study["name"], study.get("flow", ""), study["component"],
+                [c for c in study["connections"] if study["component"] in (c[0], c[2])])
+    mid = spec.model_identifier
+    role = next((r for suffix, r in _ROLES if mid.endswith(suffix)), None)
+    if role is None:
+        return None
+    ins, outs = {v.name for v in spec.inputs}, {v.name for v in spec.outputs}
+    names = ins | outs
+    n = len([x for x in names if re.fullmatch(r"tau\[\d+\]", x)]) or 1
+    axes = tuple(sorted(x[len("base_force_"):] for x in names if re.fullmatch(r"base_force_[xyz]", x)))
+    best = None
+    for title, flow, conns in _study_candidates(n, axes if len(axes) == 2 else ("x", "z")):
+        mine = [c for c in conns if role in (c[0], c[2])]
+        if mine and all((c[1] in outs) if c[0] == role else (c[3] in ins) for c in mine):
+            if best is None or len(mine) > len(best[3]):   # the study that uses most of it
+                best = (title, flow, role, mine)
+    return best
+
+
+def _wiring_words(role: str, conns: list[Connection]) -> list[str]:
+    """One sentence per peer and direction: 'From the plant: theta[1], ..., f_normal (as f_meas).'"""
+    groups: dict[tuple[str, str], list[str]] = {}
+    for a, ac, b, bc in conns:
+        if b == role:
+            groups.setdefault(("from", a), []).append(ac if ac == bc else f"{ac} (into {bc})")
+        else:
+            groups.setdefault(("to", b), []).append(ac if ac == bc else f"{ac} (as {bc})")
+    lines = []
+    for (direction, peer), items in groups.items():
+        verb = "receives from the" if direction == "from" else "sends to the"
+        lines.append(f"It {verb} <b>{_e(peer)}</b>: {', '.join(_e(i) for i in items)}.")
+    return lines
+
+
+def _variable_table(rows: list[Row], enums, with_start: bool) -> str:
+    head = ["name", "type", "variability"] + (["start"] if with_start else []) + \
+        ["unit", "min", "max", "description"]
+    out = ["<table>", "<tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>"]
+    for r in rows:
+        v = r.var
+        typ, lo, hi, desc = v.type, v.min, v.max, _e(v.description)
+        if v.name in enums:
+            e = enums[v.name]
+            typ, lo, hi = f"Enumeration ({e.type_name})", e.min, e.max
+            desc += "<br>" + "; ".join(f"{value} = <code>{_e(name)}</code>" + (f": {_e(t)}" if t else "")
+                                       for name, value, t in e.items)
+        cells = [f"<code>{_e(v.name)}</code>", _e(typ), _e(r.variability)]
+        if with_start:
+            cells.append(_e(_num(v.start, v.type)))
+        unit = v.unit if v.type == "Real" else ""
+        cells += [_e(unit or ("1" if v.type == "Real" else "")),
+                  _e(_num(lo, v.type) if v.type != "Boolean" else "0"),
+                  _e(_num(hi, v.type) if v.type != "Boolean" else "1"), desc]
+        out.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def index_html(spec: FmuSpec, table: list[Row], guid: str = "") -> str:
+    """The text of documentation/index.html."""
+    mid = spec.model_identifier
+    enums = enumerations(spec)
+    by_kind = {k: [r for r in table if r.kind == k] for k in ("parameter", "input", "output")}
+    sub = ""
+    if spec.substep_parameter:
+        sub = (f" A communication step of length H is computed in ceil(H / <code>{_e(spec.substep_parameter)}"
+               f"</code>) equal internal substeps.")
+    body = [
+        f"<h1>{_e(mid)}</h1>",
+        f"<p>{_e(spec.description or mid)}</p>",
+        "<p>FMI 2.0 co-simulation FMU generated by <b>rnsfmu</b> (CasADi code and one shared C wrapper). "
+        f"{spec.n_states} internal state{'s' if spec.n_states != 1 else ''}.{sub} "
+        "It can get, set and serialize its FMU state and provides directional derivatives of its "
+        "outputs. A refused call returns fmi2Error and reports its reason through the logger, whatever "
+        "loggingOn says; logCalls traces every call when enabled.</p>",
+    ]
+    if guid:
+        body.append(f"<p>GUID <code>{_e(guid)}</code></p>")
+    wiring = study_wiring(spec)
+    body.append("<h2>Where it belongs</h2>")
+    if wiring:
+        title, flow, role, conns = wiring
+        body.append(f"<p>In {_e(title)}{' (' + _e(flow) + ')' if flow else ''} this FMU is the "
+                    f"<b>{_e(role)}</b>. " + " ".join(_wiring_words(role, conns)) + "</p>")
+        body.append("<p>Unconnected parameters and inputs keep their start values or the values of the "
+                    "scenario's parameter set (SSP <code>.ssv</code>).</p>")
+    else:
+        body.append("<p>This FMU is not a component of one of the project's studies; connect its inputs "
+                    "and outputs as the descriptions below say.</p>")
+    for kind, title, with_start in (("parameter", "Parameters", True), ("input", "Inputs", True),
+                                    ("output", "Outputs", False)):
+        rows = by_kind[kind]
+        body.append(f"<h2>{title} ({len(rows)})</h2>")
+        body.append(_variable_table(rows, enums, with_start) if rows else "<p>none</p>")
+    body += [
+        "<h2>Sources</h2>",
+        "<p><code>sources/</code> holds the complete C99 sources (<code>fmi2_wrapper.c</code>, "
+        f"<code>{_e(mid)}_model.c</code> and their headers, with the standard FMI 2.0 headers); "
+        "<code>sources/buildDescription.xml</code> lists them. To link several FMUs into one program, "
+        f"compile each with <code>-DFMI2_FUNCTION_PREFIX={_e(mid)}_</code>: the functions become "
+        f"<code>{_e(mid)}_fmi2Instantiate</code>, ... and no other symbol clashes.</p>",
+        "<h2>Reference</h2>",
+        f"<p>{_e(CITATION)}, doi:<a href=\"https://doi.org/{DOI}\">{DOI}</a>.</p>",
+    ]
+    style = ("body{font-family:sans-serif;max-width:70em;margin:2em auto;line-height:1.4}"
+             "table{border-collapse:collapse;font-size:90%}td,th{border:1px solid #bbb;padding:2px 6px;"
+             "vertical-align:top;text-align:left}th{background:#eee}")
+    return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
+            f"<title>{_e(mid)}</title>\n<style>{style}</style>\n</head>\n<body>\n"
+            + "\n".join(body) + "\n</body>\n</html>\n")
+
+
+def pack(z, spec: FmuSpec, table: list[Row], folder, guid: str = "") -> Path:
+    """Write ``folder/index.html`` and add it to the open ZipFile z as documentation/index.html."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    page = folder / "index.html"
+    page.write_text(index_html(spec, table, guid), encoding="utf-8")
+    z.write(page, "documentation/index.html")
+    return page
+
+
+__all__ = ["index_html", "pack", "study_wiring", "CITATION", "DOI"]
