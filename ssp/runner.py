@@ -370,6 +370,9 @@ def check_timing(info: SystemInfo, step, stop) -> tuple[float, float, int]:
 
 # --------------------------------------------------------------------------- running
 
+_KEEP_ALIVE: list = []     # every run's logger and callbacks, for the life of the process (see simulate)
+
+
 class _Log:
     def __init__(self):
         self.messages = []
@@ -474,6 +477,9 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
         callbacks.logger = fmi2CallbackLoggerTYPE(log)
         callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        # fmpy's logger proxy keeps a process-wide pointer to the last logger registered: that logger (and its
+        # callbacks) must outlive this run, or a later FMU message through the proxy calls freed memory
+        _KEEP_ALIVE.append((log, callbacks, callbacks.logger))
         try:
             from fmpy.logging import addLoggerProxy
             addLoggerProxy(ctypes.byref(callbacks))
