@@ -7,7 +7,9 @@
                     fmi2Functions.h, fmi2FunctionTypes.h, fmi2TypesPlatform.h (standard,
                     see fmi_header_dir), buildDescription.xml
     documentation/index.html
-    binaries/linux64/<id>.so
+    binaries/linux64/<id>.so, binaries/win64/<id>.dll, binaries/darwin64/<id>.dylib
+                    (each platform asked for that this machine can build: PLATFORMS,
+                    toolchain(); darwin64 is one universal x86_64 + arm64 file)
     build.sha256    hash of every input of the build
 
 and zips it into ``out_dir/<id>.fmu``. When that hash is unchanged and the .fmu
@@ -29,7 +31,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from . import codegen, docs, mdesc, units
+from . import binformat, codegen, docs, mdesc, units
 from .spec import FmuSpec
 
 HERE = Path(__file__).resolve().parent
@@ -48,13 +50,9 @@ WRAPPER_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror"]
 #   read after the call returns (the wrapper sets res[0] before every call).
 GENERATED_FLAGS = WRAPPER_FLAGS + ["-Wno-unused-parameter"]
 GENERATED_OPTIONAL_FLAGS = ["-Wno-dangling-pointer"]
-# Only the fmi2* functions are exported (they carry FMI2_Export, i.e.
-# visibility("default")); no fast-math: the wrapper checks for NaN/Inf.
-COMMON_FLAGS = ["-fPIC", "-fvisibility=hidden"]
-LINK_FLAGS = ["-shared", "-Wl,--no-undefined"]
-LIBS = ["-lm"]
-# Symbols the linker itself may put in the dynamic table.
-_LINKER_SYMBOLS = {"_init", "_fini", "__bss_start", "_edata", "_end"}
+# Only the fmi2* functions are exported (they carry FMI2_Export: visibility("default"),
+# __declspec(dllexport) on Windows; everything else is -fvisibility=hidden); no fast-math:
+# the wrapper checks for NaN/Inf. Each platform's compile and link flags: Target, below.
 
 
 class BuildError(RuntimeError):
@@ -103,30 +101,229 @@ def _cc() -> str:
     return os.environ.get("CC", "gcc")
 
 
-_probe_cache: dict[tuple[str, str], bool] = {}
+# ------------------------------------------------------------------ platforms and their compilers
+#
+# FMI 2.0 section 2.1.1 names the binaries/ folders; an FMU carries one shared library per folder,
+# all compiled from the same sources/. FMI 2.0 has no folder for arm64 (FMI 3.0 brings aarch64-darwin,
+# aarch64-linux): its one macOS folder, darwin64, gets a universal Mach-O (x86_64 + arm64 slices), the
+# way macOS ships libraries for both; an aarch64 Linux binary has no FMI 2.0 name and is not built.
+
+PLATFORMS = ("linux64", "win64", "darwin64")
+EXTENSIONS = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}
+FORMATS = {"linux64": "elf", "win64": "pe", "darwin64": "macho"}
+# The oldest macOS the darwin64 binary loads on (11: the first with arm64; zig's own default is newer).
+MACOS_MIN = "11.0"
+# Symbols a linker itself may put in the export table.
+_LINKER_SYMBOLS = {"elf": {"_init", "_fini", "__bss_start", "_edata", "_end"},
+                   "pe": set(), "macho": {"_mh_dylib_header", "__dso_handle"}}
+# The libraries a binary may load: the C runtime (and on Windows the kernel it sits on), nothing else.
+_ALLOWED_LIBRARIES = {
+    "elf": lambda n: n in {"libc.so.6", "libm.so.6"},
+    "pe": lambda n: n.lower() in {"kernel32.dll", "msvcrt.dll", "ucrtbase.dll"} or n.lower().startswith("api-ms-win-crt-"),
+    "macho": lambda n: n == "/usr/lib/libSystem.B.dylib",
+}
+# Every function of the FMI 2.0 co-simulation interface (fmi2Functions.h): all must be exported.
+FMI2_CS_FUNCTIONS = (
+    "fmi2GetTypesPlatform fmi2GetVersion fmi2SetDebugLogging fmi2Instantiate fmi2FreeInstance "
+    "fmi2SetupExperiment fmi2EnterInitializationMode fmi2ExitInitializationMode fmi2Terminate fmi2Reset "
+    "fmi2GetReal fmi2GetInteger fmi2GetBoolean fmi2GetString fmi2SetReal fmi2SetInteger fmi2SetBoolean "
+    "fmi2SetString fmi2GetFMUstate fmi2SetFMUstate fmi2FreeFMUstate fmi2SerializedFMUstateSize "
+    "fmi2SerializeFMUstate fmi2DeSerializeFMUstate fmi2GetDirectionalDerivative fmi2SetRealInputDerivatives "
+    "fmi2GetRealOutputDerivatives fmi2DoStep fmi2CancelStep fmi2GetStatus fmi2GetRealStatus "
+    "fmi2GetIntegerStatus fmi2GetBooleanStatus fmi2GetStringStatus").split()
 
 
-def _supports(flag: str) -> bool:
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """One compiler invocation: a binary for one architecture (darwin64 has two, joined into one file)."""
+    arch: str
+    cc: tuple[str, ...]             # the command, e.g. ("gcc",) or (".../ziglang/zig", "cc", "-target", ...)
+    compile_flags: tuple[str, ...]  # besides the warnings and the optimisation level
+    link_flags: tuple[str, ...]     # "{name}" is the binary's file name
+    libs: tuple[str, ...] = ("-lm",)
+
+
+@dataclasses.dataclass(frozen=True)
+class Toolchain:
+    platform: str
+    name: str                       # what compiles it, with its version: "gcc 12.2.0", "zig 0.17.1"
+    targets: tuple[Target, ...]
+
+    @property
+    def identity(self) -> list:
+        """What the build hash takes from the compiler (flags of the strict warnings included)."""
+        return [self.platform, self.name, [[t.arch, list(t.cc), list(t.compile_flags), list(t.link_flags),
+                                            list(t.libs), generated_flags(t.cc)] for t in self.targets]]
+
+
+def _zig() -> str | None:
+    """The zig of the `ziglang` wheel (pip install 'rnsfmu[cross]'), else a zig on PATH."""
+    import importlib.util
+    spec = importlib.util.find_spec("ziglang")
+    if spec is not None and spec.origin:
+        exe = Path(spec.origin).parent / ("zig.exe" if os.name == "nt" else "zig")
+        if exe.is_file():
+            return str(exe)
+    return shutil.which("zig")
+
+
+_version_cache: dict[tuple, str] = {}
+
+
+def _version(cmd: tuple) -> str:
+    if cmd not in _version_cache:
+        try:
+            r = subprocess.run(list(cmd), capture_output=True, text=True, timeout=60)
+            _version_cache[cmd] = r.stdout.strip().splitlines()[0] if r.returncode == 0 and r.stdout.strip() else ""
+        except (OSError, subprocess.SubprocessError):
+            _version_cache[cmd] = ""
+    return _version_cache[cmd]
+
+
+def _host_is_linux64() -> bool:
+    import platform
+    return platform.system() == "Linux" and platform.machine() in ("x86_64", "AMD64")
+
+
+def _toolchain_candidates(platform_name: str):
+    """The compilers that can build a platform, best first (the per-platform compiler table)."""
+    zig = _zig()
+    if platform_name == "linux64":
+        if _host_is_linux64() and shutil.which(_cc()):
+            v = _version((_cc(), "-dumpfullversion")) or _version((_cc(), "-dumpversion"))
+            yield Toolchain("linux64", f"{_cc()} {v}".strip(), (Target(
+                "x86_64", (_cc(),), ("-fPIC", "-fvisibility=hidden"), ("-shared", "-Wl,--no-undefined")),))
+        if zig:   # another host: glibc 2.17 or newer
+            yield Toolchain("linux64", f"zig {_version((zig, 'version'))}", (Target(
+                "x86_64", (zig, "cc", "-target", "x86_64-linux-gnu.2.17"), ("-fPIC", "-fvisibility=hidden"),
+                ("-shared", "-Wl,--no-undefined")),))
+    elif platform_name == "win64":
+        # The mingw-w64 C runtime on the UCRT (zig) or msvcrt (mingw gcc); FMI2_Export is
+        # __declspec(dllexport) on _WIN32, so only the fmi2* functions are exported.
+        if zig:
+            yield Toolchain("win64", f"zig {_version((zig, 'version'))}", (Target(
+                "x86_64", (zig, "cc", "-target", "x86_64-windows-gnu"), ("-fvisibility=hidden",),
+                ("-shared", "-s", "-Wl,--no-undefined")),))
+        gcc = shutil.which("x86_64-w64-mingw32-gcc")
+        if gcc:
+            yield Toolchain("win64", f"x86_64-w64-mingw32-gcc {_version((gcc, '-dumpversion'))}", (Target(
+                "x86_64", (gcc,), ("-fvisibility=hidden",),
+                ("-shared", "-s", "-static-libgcc", "-Wl,--no-undefined")),))
+    elif platform_name == "darwin64":
+        if zig:
+            link = ("-shared", "-Wl,-undefined,error", "-Wl,-install_name,@rpath/{name}")
+            yield Toolchain("darwin64", f"zig {_version((zig, 'version'))}", tuple(
+                Target(arch, (zig, "cc", "-target", f"{zarch}-macos.{MACOS_MIN}"), ("-fPIC", "-fvisibility=hidden"), link)
+                for arch, zarch in (("x86_64", "x86_64"), ("arm64", "aarch64"))))
+    else:
+        raise BuildError(f"unknown platform {platform_name!r}; FMI 2.0 names: {', '.join(PLATFORMS)}")
+
+
+_toolchain_cache: dict[tuple, Toolchain | None] = {}
+
+
+def toolchain(platform_name: str) -> Toolchain | None:
+    """The compiler of a platform on this machine, or None when it has none."""
+    if platform_name not in PLATFORMS:
+        raise BuildError(f"unknown platform {platform_name!r}; FMI 2.0 names: {', '.join(PLATFORMS)}")
+    key = (platform_name, _cc(), _zig())
+    if key not in _toolchain_cache:
+        _toolchain_cache[key] = next(_toolchain_candidates(platform_name), None)
+    return _toolchain_cache[key]
+
+
+MISSING_HINT = {"linux64": "no C compiler (gcc, or zig for a non-Linux host)",
+                "win64": "no cross compiler (pip install 'rnsfmu[cross]' for zig, or a x86_64-w64-mingw32-gcc)",
+                "darwin64": "no cross compiler (pip install 'rnsfmu[cross]' for zig)"}
+
+
+def available_platforms() -> list[str]:
+    """The platforms this machine can build, in PLATFORMS order."""
+    return [p for p in PLATFORMS if toolchain(p) is not None]
+
+
+def parse_platforms(text: str | None) -> tuple[str, ...]:
+    """'linux64,win64' -> ('linux64', 'win64'); None or 'all' -> every platform (PLATFORMS)."""
+    if text is None or text.strip() in ("", "all"):
+        return PLATFORMS
+    names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
+    bad = [n for n in names if n not in PLATFORMS]
+    if bad:
+        raise BuildError(f"unknown platform(s) {', '.join(bad)}; FMI 2.0 names: {', '.join(PLATFORMS)}")
+    return names
+
+
+_noted: set[str] = set()
+
+
+def _note(msg: str) -> None:
+    """A one-line note on stderr, once per process."""
+    if msg not in _noted:
+        _noted.add(msg)
+        import sys
+        print(f"rnsfmu: note: {msg}", file=sys.stderr)
+
+
+def buildable(platforms) -> tuple[str, ...]:
+    """The platforms of ``platforms`` this machine can build; each other one is skipped with a note."""
+    out = []
+    for p in platforms:
+        if toolchain(p) is None:
+            _note(f"{p} skipped: {MISSING_HINT[p]}")
+        else:
+            out.append(p)
+    return tuple(out)
+
+
+# What build_fmu builds when not told: the host platform (set per run by `rnsfmu build --platforms`,
+# through using_platforms, since the model modules call build_fmu(spec, out_dir) alone).
+_default_platforms: tuple[str, ...] = ("linux64",)
+
+
+class using_platforms:
+    """``with using_platforms(("linux64", "win64")): build_all(...)``: the platforms of build_fmu's default."""
+
+    def __init__(self, platforms):
+        self.platforms = tuple(platforms)
+
+    def __enter__(self):
+        global _default_platforms
+        self.previous, _default_platforms = _default_platforms, self.platforms
+        return self.platforms
+
+    def __exit__(self, *exc):
+        global _default_platforms
+        _default_platforms = self.previous
+
+
+_probe_cache: dict[tuple, bool] = {}
+
+
+def _supports(flag: str, cc: tuple | None = None) -> bool:
     """Does the C compiler know the warning of -Wno-<x>? (probes -W<x>)"""
-    key = (_cc(), flag)
+    cc = tuple(cc or (_cc(),))
+    key = (cc, flag)
     if key not in _probe_cache:
         positive = flag.replace("-Wno-", "-W", 1)
         with tempfile.TemporaryDirectory() as tmp:
             c = Path(tmp) / "probe.c"
             c.write_text("int rnsfmu_probe;\n")
-            r = subprocess.run([_cc(), "-Werror", positive, "-c", str(c), "-o", str(Path(tmp) / "p.o")],
-                               capture_output=True)
-        _probe_cache[key] = r.returncode == 0
+            try:
+                r = subprocess.run([*cc, "-Werror", positive, "-c", str(c), "-o", str(Path(tmp) / "p.o")],
+                                   capture_output=True, cwd=tmp)
+                _probe_cache[key] = r.returncode == 0
+            except OSError:
+                _probe_cache[key] = False
     return _probe_cache[key]
 
 
-def generated_flags() -> list[str]:
-    return GENERATED_FLAGS + [f for f in GENERATED_OPTIONAL_FLAGS if _supports(f)]
+def generated_flags(cc: tuple | None = None) -> list[str]:
+    return GENERATED_FLAGS + [f for f in GENERATED_OPTIONAL_FLAGS if _supports(f, cc)]
 
 
-def _run(cmd: list, what: str) -> str:
+def _run(cmd: list, what: str, cwd=None) -> str:
     try:
-        r = subprocess.run([str(c) for c in cmd], capture_output=True, text=True)
+        r = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, cwd=cwd)
     except FileNotFoundError as e:
         raise BuildError(f"{what}: {e}") from e
     if r.returncode != 0:
@@ -135,60 +332,104 @@ def _run(cmd: list, what: str) -> str:
 
 
 def _writable_objects(obj: Path) -> list[str]:
-    """Data objects of obj in writable sections (.data, .bss, COMMON).
-
-    .data.rel.ro (const tables of pointers under -fPIC) is read-only after
-    relocation and allowed."""
-    if shutil.which("objdump") is None:
-        return []
-    bad = []
-    for line in _run(["objdump", "-t", obj], "objdump").splitlines():
-        parts = line.split()
-        if len(parts) < 5 or "O" not in parts[1:-3]:
-            continue
-        section = next((p for p in parts if p.startswith(".") or p == "*COM*"), "")
-        if section == "*COM*" or section.startswith(".bss") or (
-                section.startswith(".data") and not section.startswith(".data.rel.ro")):
-            bad.append(f"{parts[-1]} ({section})")
-    return bad
+    """Data objects of an object file (ELF, COFF or Mach-O) in writable sections (.data, .bss, COMMON;
+    Mach-O __DATA,__data/__bss/__common). Const tables of pointers (ELF .data.rel.ro, Mach-O
+    __DATA,__const) are read-only after relocation and allowed. ELF needs objdump (else nothing is
+    checked); COFF and Mach-O are parsed in Python (binformat)."""
+    return [s for sl in binformat.inspect(obj).slices for s in sl.writable]
 
 
 def _exported(so: Path) -> list[str]:
-    if shutil.which("nm") is None:
-        return []
-    out = _run(["nm", "-D", "--defined-only", so], "nm -D")
-    return [ln.split()[-1] for ln in out.splitlines() if ln.strip()]
+    return [s for sl in binformat.inspect(so).slices for s in sl.exports]
 
 
-def compile_sources(src_dir, out_so, opt_level: str = "-O2") -> Path:
-    """Compile every .c of src_dir into the shared library out_so.
+def check_binary(path, platform_name: str) -> "binformat.Binary":
+    """The post-build checks of one platform's binary (BuildError on the first failure): its format and
+    architecture(s) are the platform's (darwin64: x86_64 and arm64 in one universal file); it is a shared
+    library; it exports every FMI 2.0 co-simulation function and nothing else (save the linker's own
+    symbols); it loads no library but the C runtime (Windows: also KERNEL32); a Mach-O arm64 slice is
+    (ad hoc) code-signed, which Apple silicon requires."""
+    path = Path(path)
+    b = binformat.inspect(path)
+    fmt = FORMATS[platform_name]
+    want = ["x86_64", "arm64"] if platform_name == "darwin64" else ["x86_64"]
+    if b.format != fmt or sorted(b.arches) != sorted(want):
+        raise BuildError(f"{path.name}: {b.format} {'+'.join(b.arches)}, not {fmt} {'+'.join(want)} ({platform_name})")
+    for s in b.slices:
+        where = f"{path.name} ({platform_name} {s.arch})"
+        if s.kind != "shared":
+            raise BuildError(f"{where}: not a shared library")
+        extra = [e for e in s.exports if not e.startswith("fmi2") and e not in _LINKER_SYMBOLS[fmt]]
+        if extra:
+            raise BuildError(f"{where} exports non-FMI symbols: {extra[:10]}")
+        missing = [f for f in FMI2_CS_FUNCTIONS if f not in s.exports]
+        if missing:
+            raise BuildError(f"{where} does not export {missing[:10]}")
+        libs = [n for n in s.libraries if not _ALLOWED_LIBRARIES[fmt](n)]
+        if libs:
+            raise BuildError(f"{where} depends on more than the C runtime: {libs}")
+        if fmt == "macho" and s.arch == "arm64" and not s.signed:
+            raise BuildError(f"{where}: no code signature (Apple silicon loads only signed code)")
+    return b
 
-    fmi2_wrapper.c gets WRAPPER_FLAGS, the others (CasADi code) GENERATED_FLAGS.
-    Checks that no object has writable global data and that the library exports
-    only fmi2* functions."""
+
+def _compile_target(src_dir: Path, sources: list, target: Target, out: Path, tmp: Path, opt_level: str) -> Path:
+    objs = []
+    for c in sources:
+        flags = WRAPPER_FLAGS if c.name == "fmi2_wrapper.c" else generated_flags(target.cc)
+        obj = tmp / (c.stem + ".o")
+        _run([*target.cc, *flags, *target.compile_flags, opt_level, "-I", src_dir, "-c", c, "-o", obj],
+             f"compiling {c.name} ({target.arch}, {' '.join(target.cc[1:]) or target.cc[0]})", cwd=tmp)
+        bad = _writable_objects(obj)
+        if bad:
+            raise BuildError(f"{c.name} has writable global data: {', '.join(bad)}")
+        objs.append(obj)
+    link = [f.format(name=out.name) for f in target.link_flags]
+    _run([*target.cc, *link, *target.compile_flags, "-o", out, *objs, *target.libs], f"linking {out.name}", cwd=tmp)
+    return out
+
+
+def compile_sources(src_dir, out_so, opt_level: str = "-O2", platform: str = "linux64") -> Path:
+    """Compile every .c of src_dir into the shared library out_so of one FMI platform.
+
+    fmi2_wrapper.c gets WRAPPER_FLAGS, the others (CasADi code) GENERATED_FLAGS. Checks that no object
+    has writable global data, then the binary (check_binary: format, architecture, exports of fmi2*
+    functions only, no dependency but the C runtime). darwin64: one universal file of an x86_64 and an
+    arm64 build. BuildError when the platform has no compiler here (see toolchain)."""
     src_dir, out_so = Path(src_dir), Path(out_so)
     sources = sorted(src_dir.glob("*.c"))
     if not sources:
         raise BuildError(f"no .c file in {src_dir}")
+    tc = toolchain(platform)
+    if tc is None:
+        raise BuildError(f"cannot build {platform}: {MISSING_HINT[platform]}")
     out_so.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="rnsfmu-cc-") as tmp:
-        objs = []
-        for c in sources:
-            flags = WRAPPER_FLAGS if c.name == "fmi2_wrapper.c" else generated_flags()
-            obj = Path(tmp) / (c.stem + ".o")
-            _run([_cc(), *flags, *COMMON_FLAGS, opt_level, "-I", src_dir, "-c", c, "-o", obj],
-                 f"compiling {c.name}")
-            bad = _writable_objects(obj)
-            if bad:
-                raise BuildError(f"{c.name} has writable global data: {', '.join(bad)}")
-            objs.append(obj)
-        tmp_so = Path(tmp) / out_so.name
-        _run([_cc(), *LINK_FLAGS, *COMMON_FLAGS, "-o", tmp_so, *objs, *LIBS], "linking")
-        extra = [s for s in _exported(tmp_so) if not s.startswith("fmi2") and s not in _LINKER_SYMBOLS]
-        if extra:
-            raise BuildError(f"{out_so.name} exports non-FMI symbols: {extra[:10]}")
-        shutil.copyfile(tmp_so, out_so)
+    with tempfile.TemporaryDirectory(prefix=f"rnsfmu-cc-{platform}-") as tmp:
+        slices = []
+        for t in tc.targets:
+            d = Path(tmp) / t.arch
+            d.mkdir()
+            slices.append(_compile_target(src_dir, sources, t, d / out_so.name, d, opt_level))
+        if len(slices) == 1:
+            built = slices[0]
+        else:
+            built = binformat.fat_macho(slices, Path(tmp) / out_so.name)
+        check_binary(built, platform)
+        shutil.copyfile(built, out_so)
     return out_so
+
+
+def compile_platforms(src_dir, bin_dir, model_identifier: str, platforms, opt_level: str = "-O2") -> dict[str, Path]:
+    """Compile src_dir for each platform into bin_dir/<platform>/<id><ext>, the platforms in parallel
+    (one compiler process per CPU). Returns {platform: binary}."""
+    from concurrent.futures import ThreadPoolExecutor
+    bin_dir = Path(bin_dir)
+    jobs = {p: bin_dir / p / f"{model_identifier}{EXTENSIONS[p]}" for p in platforms}
+    if len(jobs) <= 1:
+        return {p: compile_sources(src_dir, out, opt_level, p) for p, out in jobs.items()}
+    with ThreadPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1)) as pool:
+        futures = {p: pool.submit(compile_sources, src_dir, out, opt_level, p) for p, out in jobs.items()}
+        return {p: f.result() for p, f in futures.items()}
 
 
 def _function_text(f: ca.Function) -> str:
@@ -202,8 +443,14 @@ def _function_text(f: ca.Function) -> str:
             return (Path(tmp) / "f.c").read_text()
 
 
-def input_hash(spec: FmuSpec, opt_level: str) -> str:
-    """sha256 of everything the build depends on."""
+def input_hash(spec: FmuSpec, opt_level: str, platforms=("linux64",)) -> str:
+    """sha256 of everything the build depends on: the spec, the sources, the flags and, per platform
+    (those of ``platforms`` this machine can build), its compiler and version (platform_keys)."""
+    return combined_key(platform_keys(_base_hash(spec, opt_level), platforms))
+
+
+def _base_hash(spec: FmuSpec, opt_level: str) -> str:
+    """sha256 of the build's inputs but the compilers."""
     h = hashlib.sha256()
 
     def feed(tag: str, data) -> None:
@@ -230,9 +477,24 @@ def input_hash(spec: FmuSpec, opt_level: str) -> str:
     hdr = fmi_header_dir()
     for f in FMI_HEADERS:
         feed(f, (hdr / f).read_bytes())
-    feed("flags", json.dumps([_cc(), WRAPPER_FLAGS, generated_flags(), COMMON_FLAGS, LINK_FLAGS,
-                              LIBS, opt_level, ca.__version__]))
+    feed("flags", json.dumps([WRAPPER_FLAGS, opt_level, ca.__version__]))
+    feed("binformat.py", (HERE / "binformat.py").read_bytes())
     return h.hexdigest()
+
+
+def platform_keys(base: str, platforms) -> dict[str, str]:
+    """{platform: sha256 of the build's inputs and that platform's compiler}; the platforms the machine
+    cannot build are left out."""
+    out = {}
+    for p in platforms:
+        tc = toolchain(p)
+        if tc is not None:
+            out[p] = hashlib.sha256(json.dumps([base, tc.identity]).encode()).hexdigest()
+    return out
+
+
+def combined_key(keys: dict[str, str]) -> str:
+    return hashlib.sha256(json.dumps(sorted(keys.items())).encode()).hexdigest()
 
 
 def make_guid(table, generated_c: str, wrapper: str) -> str:
@@ -266,22 +528,43 @@ class _Lock:
         self.fh.close()          # releases the lock
 
 
-def build_fmu(spec: FmuSpec, out_dir, opt_level: str = "-O2", force: bool = False) -> Path:
-    """Build ``out_dir/<model_identifier>.fmu`` (skipped when nothing changed)."""
+def build_fmu(spec: FmuSpec, out_dir, opt_level: str = "-O2", force: bool = False, platforms=None) -> Path:
+    """Build ``out_dir/<model_identifier>.fmu`` (skipped when nothing changed) with a binary for each of
+    ``platforms`` (default: those of using_platforms, else linux64) that this machine can build; one
+    it cannot is skipped with a one-line note. An FMU already built from the same inputs for these
+    platforms and more is reused as it is."""
     table = codegen.validate(spec)
     out_dir = Path(out_dir)
     mid = spec.model_identifier
-    key = input_hash(spec, opt_level)
+    if isinstance(platforms, str):
+        platforms = parse_platforms(platforms)
+    wanted = buildable(parse_platforms(",".join(platforms)) if platforms is not None else _default_platforms)
+    if not wanted:
+        raise BuildError(f"{mid}: none of the platforms {', '.join(platforms or _default_platforms)} "
+                         f"can be built on this machine")
+    keys = platform_keys(_base_hash(spec, opt_level), wanted)
     with _Lock(out_dir / f".{mid}.lock"):
-        return _build_locked(spec, table, out_dir, mid, key, opt_level, force)
+        return _build_locked(spec, table, out_dir, mid, keys, opt_level, force)
 
 
-def _build_locked(spec, table, out_dir: Path, mid: str, key: str, opt_level: str, force: bool) -> Path:
+def _stamp_keys(stamp: Path) -> dict[str, str]:
+    """{platform: key} of a build.sha256: the combined key on the first line, then 'platform key' lines."""
+    try:
+        lines = stamp.read_text().split("\n")
+    except OSError:
+        return {}
+    out = dict(ln.split(" ", 1) for ln in lines[1:] if ln.count(" ") == 1)
+    return out if lines and lines[0].strip() == combined_key(out) else {}
+
+
+def _build_locked(spec, table, out_dir: Path, mid: str, keys: dict, opt_level: str, force: bool) -> Path:
     fmu = out_dir / f"{mid}.fmu"
     bdir = out_dir / mid
     stamp = bdir / "build.sha256"
-    if not force and fmu.is_file() and stamp.is_file() and stamp.read_text().strip() == key:
-        return fmu
+    if not force and fmu.is_file():
+        have = _stamp_keys(stamp)
+        if all(have.get(p) == k for p, k in keys.items()):
+            return fmu
 
     if bdir.exists():
         shutil.rmtree(bdir)
@@ -303,19 +586,21 @@ def _build_locked(spec, table, out_dir: Path, mid: str, key: str, opt_level: str
     xml = mdesc.model_description(spec, table, guid, source_files, mdesc.generation_date())
     (bdir / "modelDescription.xml").write_text(xml)
     (src / "buildDescription.xml").write_text(mdesc.build_description(spec, source_files))
-    so = compile_sources(src, bdir / "binaries" / "linux64" / f"{mid}.so", opt_level)
+    binaries = compile_platforms(src, bdir / "binaries", mid, list(keys), opt_level)
 
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp_fmu = fmu.with_suffix(".fmu.tmp")
     with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
         z.write(bdir / "modelDescription.xml", "modelDescription.xml")
-        z.write(so, f"binaries/linux64/{so.name}")
+        for p, so in binaries.items():
+            z.write(so, f"binaries/{p}/{so.name}")
         for f in sorted(src.iterdir()):
             z.write(f, f"sources/{f.name}")
         docs.pack(z, spec, table, bdir / "documentation", guid)
     os.replace(tmp_fmu, fmu)
-    stamp.write_text(key + "\n")
+    stamp.write_text(combined_key(keys) + "\n" + "".join(f"{p} {k}\n" for p, k in sorted(keys.items())))
     return fmu
 
 
-__all__ = ["build_fmu", "compile_sources", "BuildError", "input_hash", "units"]
+__all__ = ["build_fmu", "compile_sources", "compile_platforms", "check_binary", "available_platforms",
+           "using_platforms", "PLATFORMS", "BuildError", "input_hash", "units"]

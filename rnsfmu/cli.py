@@ -272,6 +272,12 @@ def _add_build(p: argparse.ArgumentParser):
     p.add_argument("--tip", help="with --urdf: the chain's tip link (the TCP frame)")
     p.add_argument("--q0", help="with --urdf: the start pose, comma-separated joint angles [rad] (default: zeros)")
     p.add_argument("--name", help="with --urdf: the arm's name in the FMU names (default: the URDF robot's)")
+    p.add_argument("--platforms", metavar="LIST",
+                   help="comma-separated FMI 2.0 platforms to build binaries for: linux64, win64, darwin64 "
+                        "(x86_64 + arm64 in one universal file), or 'all' (default: all that this machine can "
+                        "build, said on stderr; win64 and darwin64 need the cross compiler: pip install "
+                        "'rnsfmu[cross]')")
+    _add_build_dir_to_build(p)
 
 
 def _urdf_description(args):
@@ -293,29 +299,41 @@ def _urdf_description(args):
 def cmd_build(args) -> int:
     """Build the FMUs (unchanged inputs are not rebuilt) and pack every scenario's .ssp with them."""
     from .engines import pack
+    from .fmu import builder
     from .scenarios import load_scenario, scenario_names
     t0 = time.perf_counter()
     fmu_dir = args.out / "fmus"
+    try:
+        asked = builder.parse_platforms(getattr(args, "platforms", None))
+    except builder.BuildError as exc:
+        raise UsageError(str(exc)) from None
+    platforms = [p for p in asked if builder.toolchain(p) is not None]
+    skipped = [p for p in asked if p not in platforms]
+    print("platforms: " + ", ".join(f"{p} ({builder.toolchain(p).name})" for p in platforms)
+          + "".join(f"; {p} skipped: {builder.MISSING_HINT[p]}" for p in skipped), file=sys.stderr)
+    if not platforms:
+        raise UsageError(f"none of the platforms {', '.join(asked)} can be built on this machine")
 
     def say(name):
         print(f"building {name}", file=sys.stderr)
     paths = []
-    if args.urdf is not None or args.arm is not None:
-        from .fmu.spatial_models import build_arm
-        from .plant.arms import arm_description
-        desc = _urdf_description(args) if args.urdf is not None else arm_description(args.arm)
-        if desc.plane is not None:
-            raise UsageError(f"arm {desc.name!r} is planar: `rnsfmu build` without --arm builds its FMUs")
-        if desc.n < 6:
-            raise UsageError(f"arm {desc.name!r} has {desc.n} joints: the 6-D pose task needs at least 6")
-        paths += list(build_arm(desc, fmu_dir, name=desc.name, progress=say).values())
-        if args.arm is not None:
-            names = [n for n in scenario_names("spatial") if load_scenario(n).arm == args.arm]
-            paths += [pack(load_scenario(n), fmu_dir, args.out / "ssp") for n in names]
-    else:
-        from .fmu.models import build_all
-        paths += list(build_all(fmu_dir, progress=say).values())
-        paths += [pack(load_scenario(n), fmu_dir, args.out / "ssp") for n in scenario_names("planar")]
+    with builder.using_platforms(platforms):   # build_fmu's default, for build_all / build_arm
+        if args.urdf is not None or args.arm is not None:
+            from .fmu.spatial_models import build_arm
+            from .plant.arms import arm_description
+            desc = _urdf_description(args) if args.urdf is not None else arm_description(args.arm)
+            if desc.plane is not None:
+                raise UsageError(f"arm {desc.name!r} is planar: `rnsfmu build` without --arm builds its FMUs")
+            if desc.n < 6:
+                raise UsageError(f"arm {desc.name!r} has {desc.n} joints: the 6-D pose task needs at least 6")
+            paths += list(build_arm(desc, fmu_dir, name=desc.name, progress=say).values())
+            if args.arm is not None:
+                names = [n for n in scenario_names("spatial") if load_scenario(n).arm == args.arm]
+                paths += [pack(load_scenario(n), fmu_dir, args.out / "ssp") for n in names]
+        else:
+            from .fmu.models import build_all
+            paths += list(build_all(fmu_dir, progress=say).values())
+            paths += [pack(load_scenario(n), fmu_dir, args.out / "ssp") for n in scenario_names("planar")]
     for path in paths:
         print(path)
     print(f"{len(paths)} files in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
