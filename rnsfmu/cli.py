@@ -3,16 +3,22 @@
 Subcommands (one function pair each: ``_add_NAME(parser)`` and ``cmd_NAME(args) -> exit code``,
 listed in ``SUBCOMMANDS``; each imports its module only when it runs):
 
+* ``rnsfmu list`` the scenarios; ``rnsfmu params SCENARIO`` every name ``--set`` accepts (``settable``: derived
+  from what the scenario resolution accepts);
 * ``rnsfmu run SCENARIO|FILE.ssp [--engine fmpy|libcosim|reference] [--out DIR] [--delay]
-  [--set NAME=VALUE ...] [--scenarios-file FILE.toml]`` writes DIR/NAME.csv (the recorded table) and
-  DIR/NAME.json (the metrics);
+  [--set NAME=VALUE ...] [--scenarios-file FILE.toml] [--build-dir DIR]`` writes DIR/NAME.csv (the recorded
+  table), DIR/NAME.json (the metrics) and DIR/NAME.meta.json (provenance, units); with ``--set`` and no ``--out``
+  NAME carries the overrides (``study1-rns@kp=50``), and no run writes over one with other overrides;
 * ``rnsfmu report [--engine ENGINE] [--out DIR]`` runs every planar scenario, prints one table
   beside the paper's figures and writes the plots like Figs. 4-8; ``--spatial`` (or panda-* names in
   ``--scenarios``) the spatial study, ``--sampling``, ``--m0-sweep`` its extra runs;
 * ``rnsfmu build [--arm NAME | --urdf FILE --root LINK --tip LINK]``, ``export-c``, ``bench``, ``analyze``:
   the FMUs (planar, or of a spatial arm), the C export, the benchmark, the linear analysis.
 
-Engines: ``ENGINES`` maps a name to ``fn(scenario, out_dir, delay=..., progress=...) -> Table``:
+The FMUs are built into one folder, ``engines.build_dir()`` (``--build-dir``, ``$RNSFMU_BUILD_DIR``, the user
+cache), before a run's clock starts; a command says "building ID into DIR" only for an FMU it rebuilds.
+
+Engines: ``ENGINES`` maps a name to ``fn(scenario, out_dir, delay=..., progress=..., [ssp=...]) -> Table``:
 ``fmpy`` (default; the scenario's .ssp on the project's fmpy runner, Gauss-Seidel or Jacobi with
 ``--delay``), ``libcosim`` (the same .ssp; always Jacobi, so always the one-sample delay) and
 ``reference`` (the reference simulation, no FMUs).
@@ -40,21 +46,23 @@ def _reference_engine(scenario, out_dir=None, **opts):
     return run_reference(scenario, out_dir, **opts)
 
 
-def _fmpy_engine(scenario, out_dir=None, delay=False, progress=True):
-    """The .ssp of the scenario on fmpy: Gauss-Seidel, or Jacobi with the one-sample delay."""
+def _fmpy_engine(scenario, out_dir=None, delay=False, progress=True, **opts):
+    """The .ssp of the scenario on fmpy: Gauss-Seidel, or Jacobi with the one-sample delay (``ssp``: the archive
+    already packed, ``fmu_dir``: where its FMUs are built)."""
     from .engines import run_fmpy
-    return run_fmpy(scenario, out_dir, delay=delay, progress=progress)
+    return run_fmpy(scenario, out_dir, delay=delay, progress=progress, **opts)
 
 
-def _libcosim_engine(scenario, out_dir=None, delay=True, progress=True):
+def _libcosim_engine(scenario, out_dir=None, delay=True, progress=True, **opts):
     """The .ssp of the scenario on libcosim (Jacobi: always the one-sample delay)."""
     from .engines import run_libcosim
-    return run_libcosim(scenario, out_dir, delay=True, progress=progress)
+    return run_libcosim(scenario, out_dir, delay=True, progress=progress, **opts)
 
 
 ENGINES: dict[str, Callable] = {"reference": _reference_engine, "fmpy": _fmpy_engine, "libcosim": _libcosim_engine}
 DEFAULT_ENGINE = "fmpy"
 ALWAYS_DELAYED = {"libcosim"}      # engines that step all components in parallel
+FMU_ENGINES = {"fmpy", "libcosim"}  # engines that run the scenario's .ssp (its FMUs built first)
 
 
 # ------------------------------------------------------------------ helpers
@@ -80,79 +88,199 @@ def _load(name, assignments, delay=False):
     return load_scenario(name, **ov)
 
 
-def execute(scenario, engine: str, out_dir: Path, progress: bool = True, write: bool = True, delay: bool = False):
-    """Run one scenario; write CSV + JSON. Returns (table, metrics, error message, seconds)."""
-    from .engines import file_scenario, metrics as figures, to_table
-    from .metrics import write_json
+def execute(scenario, engine: str, out_dir: Path, progress: bool = True, write: bool = True, delay: bool = False,
+            build_dir=None, overrides=None, scenarios_file=None, base: str | None = None):
+    """Run one scenario; write NAME.csv, NAME.json (the figures) and NAME.meta.json (provenance, units).
+    Returns (table, metrics, error message, seconds): the seconds of the run alone; building the FMUs and
+    packing the .ssp (``engines.prepare``, into ``build_dir``/fmus and ``out_dir``/ssp) come before the clock.
+    ``overrides`` (the --set values), ``scenarios_file`` and ``base`` (the scenario's name when the run is named
+    otherwise) are recorded in the provenance."""
+    from .engines import file_scenario, metrics as figures, prepare, to_table
+    from .engines import build_dir as resolve_build_dir
+    from .metrics import write_json, write_meta
+    from .progress import say
     from .refsim import UnstableRun
     from .ssp import SSPRunError
     fn = ENGINES[engine]
     out_dir = Path(out_dir)
     is_file = isinstance(scenario, (str, Path))
     name = Path(scenario).stem if is_file else scenario.name
+    delay = bool(delay or engine in ALWAYS_DELAYED) if is_file else bool(scenario.delay)
+    opts, built, ssp, fmu_dir = {}, [], None, None
+    t_build = time.perf_counter()
+    if engine in FMU_ENGINES:
+        fmu_dir = resolve_build_dir(build_dir) / "fmus"
+        ssp, built = prepare(scenario, out_dir, fmu_dir, say=say, progress=progress)
+        opts["ssp"] = ssp
+    build_seconds = time.perf_counter() - t_build
     t0 = time.perf_counter()
+    table, error = None, ""
     try:
-        if is_file:
-            table = fn(scenario, out_dir, delay=delay or engine in ALWAYS_DELAYED, progress=progress)
-        else:
-            table = fn(scenario, out_dir, delay=scenario.delay, progress=progress)
+        table = fn(scenario, out_dir, delay=delay, progress=progress, **opts)
     except (UnstableRun, SSPRunError) as exc:
-        partial = getattr(exc, "table", None)
-        if partial is None and getattr(exc, "partial", None) is not None:
-            partial = to_table(exc.partial, None if is_file else scenario)
-        if write and partial is not None:
-            partial.write_csv(out_dir / f"{name}.csv")
-        return partial, {}, str(exc), time.perf_counter() - t0
+        table = getattr(exc, "table", None)
+        if table is None and getattr(exc, "partial", None) is not None:
+            table = to_table(exc.partial, None if is_file else scenario)
+        error = str(exc)
     seconds = time.perf_counter() - t0
-    if is_file:
-        spatial = any(c.startswith("path.") for c in table.raw.columns)
-        metrics = figures(table, file_scenario(table.raw) if spatial else None)
-    else:
-        metrics = figures(table, scenario)
-    if write:
+    metrics = {}
+    if not error:
+        if is_file:
+            spatial = any(c.startswith("path.") for c in table.raw.columns)
+            metrics = figures(table, file_scenario(table.raw) if spatial else None)
+        else:
+            metrics = figures(table, scenario)
+    if write and table is not None:
         table.write_csv(out_dir / f"{name}.csv")
-        write_json(metrics, out_dir / f"{name}.json")
-    return table, metrics, "", seconds
+        raw = getattr(table, "raw", None) if ssp is not None else None
+        prov = provenance(scenario, engine, delay, overrides, scenarios_file, ssp,
+                          raw.models if raw is not None else {}, seconds, build_seconds, built, fmu_dir, error)
+        if base:
+            prov["scenario"] = base
+        write_meta(out_dir / f"{name}.meta.json", prov, table.columns, metrics)
+        if not error:
+            write_json(metrics, out_dir / f"{name}.json")
+    return table, metrics, error, seconds
+
+
+def package_version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("rnsfmu")
+    except Exception:  # noqa: BLE001 - not installed (a source tree on sys.path)
+        from . import __version__
+        return __version__
+
+
+def provenance(scenario, engine, delay, overrides, scenarios_file, ssp, models, seconds, build_seconds, built,
+               fmu_dir, error="") -> dict:
+    """Where a run's numbers come from (the ``provenance`` of NAME.meta.json)."""
+    import datetime
+    import platform
+    from .engines import fmu_guids
+    is_file = isinstance(scenario, (str, Path))
+    fmus = {}
+    if ssp is not None and models:
+        try:
+            fmus = fmu_guids(ssp, models)
+        except Exception as exc:  # noqa: BLE001 - recorded, never fatal: the run itself succeeded
+            fmus = {"error": one_line(exc)}
+    return {
+        "scenario": Path(scenario).stem if is_file else scenario.name,
+        "name": Path(scenario).stem if is_file else scenario.name,
+        "family": None if is_file else scenario.family,
+        "description": None if is_file else scenario.description,
+        "ssp_file": str(Path(scenario).resolve()) if is_file else None,
+        "scenarios_file": None if scenarios_file is None else str(Path(scenarios_file).resolve()),
+        "engine": engine,
+        "algorithm": "reference" if engine == "reference" else ("jacobi" if delay else "gauss-seidel"),
+        "delay": bool(delay),
+        "overrides": dict(overrides or {}),
+        "rnsfmu_version": package_version(),
+        "python": platform.python_version(),
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "run_seconds": round(seconds, 6),
+        "build_seconds": round(build_seconds, 6),
+        "fmus_built": list(built),
+        "fmu_dir": None if fmu_dir is None else str(Path(fmu_dir).resolve()),
+        "ssp": None if ssp is None else str(Path(ssp).resolve()),
+        "fmus": fmus,
+        "error": error or None,
+    }
 
 
 # ------------------------------------------------------------------ run
 
 def _add_run(p: argparse.ArgumentParser):
-    p.add_argument("scenario", help="scenario name (see scenarios.toml) or an .ssp file")
+    p.add_argument("scenario", help="scenario name (`rnsfmu list` shows them) or an .ssp file")
     _add_engine(p)
-    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default: {DEFAULT_OUT})")
+    p.add_argument("--out", default=None, help=f"output folder (default: {DEFAULT_OUT}; with --set and no --out the "
+                   f"files are named NAME@NAME=VALUE..., so the baseline's are never overwritten)")
     p.add_argument("--delay", action="store_true", help="one-sample delay (Jacobi) instead of Gauss-Seidel")
     p.add_argument("--set", dest="assignments", action="append", metavar="NAME=VALUE",
-                   help="override a scenario entry or parameter by name (repeatable)")
+                   help="override a scenario entry or parameter by name (repeatable); "
+                        "`rnsfmu params SCENARIO` lists every name with its unit and default")
     p.add_argument("--scenarios-file", type=Path, metavar="FILE.toml",
                    help="also read the [scenarios.NAME] tables of this file (its own [defaults] / [spatial_defaults] "
                         "if it has them; an arm may be a URDF: arm = { urdf, root, tip, name, q0 })")
+    _add_build_dir(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+SUFFIX_MAX = 120          # characters of an override suffix before it is shortened (with a hash)
+
+
+def override_suffix(assignments) -> str:
+    """The file-name suffix of a run with ``--set`` (in the order given): ``@kp=50@k_null=1``; ``__`` read as
+    ``.``; every character but letters, digits and ``._,+-=`` becomes ``_``; a long one is cut and ends
+    in a hash of the whole."""
+    import hashlib
+    import re
+    parts = []
+    for text in assignments or []:
+        name, _, value = str(text).partition("=")
+        parts.append(f"{name.strip().replace('__', '.')}={value.strip()}")
+    suffix = "".join("@" + re.sub(r"[^A-Za-z0-9._,+=-]", "_", part) for part in parts)
+    if len(suffix) > SUFFIX_MAX:
+        digest = hashlib.sha256(suffix.encode()).hexdigest()[:10]
+        suffix = suffix[:SUFFIX_MAX - 12] + "~" + digest
+    return suffix
+
+
+def _jsonable(value):
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _refuse_overwrite(out: Path, name: str, overrides: dict) -> None:
+    """Refuse to write over NAME.csv/.json of a run with other overrides (the sidecar NAME.meta.json says which;
+    files without one count as a baseline, no overrides)."""
+    import json
+    if not ((out / f"{name}.csv").exists() or (out / f"{name}.json").exists()):
+        return
+    recorded = {}
+    try:
+        recorded = json.loads((out / f"{name}.meta.json").read_text())["provenance"]["overrides"] or {}
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    if recorded != overrides:
+        def show(ov):
+            return ", ".join(f"{k}={v}" for k, v in ov.items()) or "none (the baseline)"
+        raise UsageError(f"{out / name}.csv holds a run with overrides {show(recorded)}; this one has "
+                         f"{show(overrides)}: give another --out (or remove those files)")
+
+
 def cmd_run(args) -> int:
+    import dataclasses
     from .scenarios import load_scenario
     delay = args.delay or args.engine in ALWAYS_DELAYED
+    out = Path(args.out if args.out is not None else DEFAULT_OUT)
     if args.scenario.endswith(".ssp"):
         if args.engine == "reference" or args.assignments or args.scenarios_file:
             raise UsageError("an .ssp file runs as it is on --engine fmpy or libcosim (no --set, no --scenarios-file)")
-        scenario, name = args.scenario, Path(args.scenario).stem
+        scenario, name, base, given = args.scenario, Path(args.scenario).stem, None, {}
     else:
         ov = _overrides(args.assignments)
+        given = {k.replace("__", "."): _jsonable(v) for k, v in ov.items()}
         if delay:
             ov["delay"] = True
         scenario = load_scenario(args.scenario, scenarios_file=args.scenarios_file, **ov)
+        base = scenario.name
+        if args.assignments and args.out is None:          # never over the baseline's files
+            scenario = dataclasses.replace(scenario, name=scenario.name + override_suffix(args.assignments))
         name = scenario.name
-    _, metrics, error, seconds = execute(scenario, args.engine, Path(args.out), progress=not args.no_progress,
-                                         delay=delay)
-    out = Path(args.out)
+    _refuse_overwrite(out, name, given)
+    _, metrics, error, seconds = execute(scenario, args.engine, out, progress=not args.no_progress, delay=delay,
+                                         build_dir=args.build_dir, overrides=given,
+                                         scenarios_file=getattr(args, "scenarios_file", None), base=base)
     if error:
         print(f"rnsfmu: error: {one_line(error)} (rows so far written to {out / (name + '.csv')})", file=sys.stderr)
         return 1
     width = max(map(len, metrics))
     for k, v in metrics.items():
         print(f"{k.ljust(width)}  {v:.6g}")
-    print(f"wrote {out / (name + '.csv')} and .json ({seconds:.1f} s)")
+    print(f"wrote {out / (name + '.csv')}, .json and .meta.json (units, provenance) ({seconds:.1f} s)")
     return 0
 
 
@@ -160,10 +288,12 @@ def cmd_run(args) -> int:
 
 def _add_report(p: argparse.ArgumentParser):
     _add_engine(p)
-    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default: {DEFAULT_OUT})")
+    p.add_argument("--out", default=None, help=f"output folder (default: {DEFAULT_OUT}; required with --set, so the "
+                   f"baseline's files and plots are never overwritten)")
     p.add_argument("--delay", action="store_true", help="one-sample delay (Jacobi) in every run")
     p.add_argument("--set", dest="assignments", action="append", metavar="NAME=VALUE",
-                   help="override applied to every scenario (repeatable)")
+                   help="override applied to every scenario (repeatable; needs --out; `rnsfmu params SCENARIO` "
+                        "lists the names)")
     p.add_argument("--scenarios", nargs="+", help="only these scenarios, planar and/or spatial (panda-...) "
                    "(default: every planar scenario, or with --spatial every spatial one)")
     p.add_argument("--spatial", action="store_true",
@@ -181,6 +311,7 @@ def _add_report(p: argparse.ArgumentParser):
                         "alone, only the sweep runs")
     p.add_argument("--m0-scenario", default="panda-rns21", help="the scenario of --m0-sweep (default: panda-rns21)")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
+    _add_build_dir(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -212,8 +343,13 @@ def cmd_report(args) -> int:
     for n in names:
         if n not in scenario_names():
             raise UsageError(f"unknown scenario {n!r}; valid: {', '.join(scenario_names())}")
+    if args.assignments and args.out is None:
+        raise UsageError(f"--set changes every run of the report: give --out DIR ({DEFAULT_OUT}/ keeps the "
+                         f"baseline's files and plots)")
+    out = Path(args.out if args.out is not None else DEFAULT_OUT)
     delay = args.delay or args.engine in ALWAYS_DELAYED
     ov = _overrides(args.assignments)
+    given = {k.replace("__", "."): _jsonable(v) for k, v in ov.items()}
     if delay:
         ov["delay"] = True
     planar = {n: _load(n, args.assignments, delay) for n in names if scenario_family(n) == "planar"}
@@ -227,17 +363,26 @@ def cmd_report(args) -> int:
         periods = args.sampling or [spatial_scenario(args.m0_scenario, ov).sampling_period]
         sweep = m0_scenarios(args.m0_sweep, periods, args.m0_scenario, ov)
 
+    from .progress import Progress
+    total = len(planar) + len(spatial) + len(sweep)
+    bar = Progress(total, label="report", enabled=not args.no_progress, delay=0.0, unit="run")
+    done = 0
+
     def run_all(scenarios):
+        nonlocal done
         runs = {}
         for name, sc in scenarios.items():
-            table, metrics, error, seconds = execute(sc, args.engine, Path(args.out), progress=not args.no_progress)
+            table, metrics, error, seconds = execute(sc, args.engine, out, progress=not args.no_progress,
+                                                     build_dir=args.build_dir, overrides=given)
             runs[name] = Run(sc, None if error else table, metrics, error, seconds)
+            done += 1
+            bar.update(done)
         return runs
     paths, failed = [], False
-    for family, scenarios in (("planar", planar), ("spatial", spatial), ("m0", sweep)):
-        if not scenarios:
-            continue
-        runs = run_all(scenarios)
+    with bar:
+        all_runs = {family: run_all(scenarios) for family, scenarios in
+                    (("planar", planar), ("spatial", spatial), ("m0", sweep)) if scenarios}
+    for family, runs in all_runs.items():
         failed |= any(r.error for r in runs.values())
         if family == "planar":
             print(format_table(runs, args.engine))
@@ -248,10 +393,210 @@ def cmd_report(args) -> int:
         print()
         if not args.no_plots:
             plot = {"planar": plot_all, "spatial": plot_spatial, "m0": plot_m0}[family]
-            paths += plot(runs, Path(args.out))
+            paths += plot(runs, out)
     if paths:
         print(f"plots: {', '.join(str(p) for p in paths)}")
     return 1 if failed else 0
+
+
+# ------------------------------------------------------------------ list, params
+
+def _add_list(p: argparse.ArgumentParser):
+    p.add_argument("--scenarios-file", type=Path, metavar="FILE.toml", help="also the scenarios of this file")
+
+
+def cmd_list(args) -> int:
+    """The scenarios, planar then spatial, with their descriptions."""
+    from .scenarios import _data, scenario_family, scenario_names
+    data = _data(args.scenarios_file)["scenarios"]
+    names = scenario_names(scenarios_file=args.scenarios_file)
+    width = max(map(len, names))
+    for family, title in (("planar", "planar (the paper's 3R arm)"), ("spatial", "spatial (a 6-D pose task)")):
+        group = [n for n in names if scenario_family(n, args.scenarios_file) == family]
+        if not group:
+            continue
+        print(f"{title}:")
+        for n in group:
+            print(f"  {n.ljust(width)}  {data[n].get('description', '')}")
+        print()
+    print("`rnsfmu params SCENARIO` lists what --set can change; `rnsfmu run SCENARIO` runs one.")
+    return 0
+
+
+def _add_params(p: argparse.ArgumentParser):
+    p.add_argument("scenario", help="a scenario name (`rnsfmu list`)")
+    p.add_argument("--scenarios-file", type=Path, metavar="FILE.toml", help="also the scenarios of this file")
+    p.add_argument("--set", dest="assignments", action="append", metavar="NAME=VALUE",
+                   help="show the defaults with these overrides (e.g. --set controller=os for the other law's names)")
+
+
+PARAM_GROUPS = ("arm", "surface/plant", "controller", "trajectory", "path", "model", "run settings")
+
+SETTING_INFO = {            # unit, description of the scenario settings (scenarios.SETTINGS, spatial SETTINGS)
+    "description": ("", "free text (shown by `rnsfmu list`)"),
+    "arm": ("", "the arm: a known arm's name (a URDF arm: in a --scenarios-file)"),
+    "controller": ("", "the law: rns (RNS-C) or os (OS-C); the controller names below depend on it"),
+    "stop_time": ("s", "end of the run"),
+    "sampling_period": ("s", "controller sampling period (zero-order hold)"),
+    "substep": ("s", "the plant's fixed RK4 substep; must divide the sampling period"),
+    "delay": ("", "true: the one-sample delay (Jacobi co-simulation)"),
+    "theta0_deg": ("deg", "initial joint angles, a list"),
+    "theta0": ("rad", "initial joint angles, a list"),
+    "theta_dot0": ("rad/s", "initial joint rates: a list, \"zero\" or (planar) \"jacobian_nullspace\""),
+    "theta_dot0_a": ("rad/s", "the vector a of the \"jacobian_nullspace\" rule, theta_dot0 = (I - J^+ J) a"),
+}
+TRAJECTORY_INFO = {          # the list forms of the planar trajectory (scenarios.TRAJECTORY_KEYS)
+    "waypoints_deg": ("deg", "arc angles of the EE from the start point, a list (one replaces waypoints)"),
+    "waypoints": ("rad", "arc angles of the EE from the start point, a list (one replaces waypoints_deg)"),
+    "durations": ("s", "duration of each spline segment, a list"),
+}
+PATH_INFO = {"segments": ("", "the path's segments, a list of tables {kind, duration, a, b, angle_deg}: only in a "
+                              "--scenarios-file, not by --set")}
+
+
+class Settable:
+    """One name ``--set`` accepts: its group, unit, default (as text ``--set`` reads back), description;
+    ``aliases``: other spellings of it; ``cli``: False for an entry only a scenarios file can give."""
+
+    def __init__(self, group, name, default, unit="", description="", aliases=(), cli=True):
+        self.group, self.name, self.default, self.unit = group, name, default, unit
+        self.description, self.aliases, self.cli = description, tuple(aliases), cli
+
+    def __repr__(self):
+        return f"Settable({self.group!r}, {self.name!r}, {self.default!r})"
+
+
+def _text(v) -> str:
+    """A default as ``--set`` reads it back: numbers (to 12 significant digits), true/false, a,b,c, words."""
+    import numpy as np
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return ",".join(_text(x) for x in np.asarray(v, dtype=float).ravel()) if len(v) else ""
+    if isinstance(v, (int, float, np.floating, np.integer)):
+        f = float(v)
+        for digits in (6, 12):                         # short when it loses at most 1e-12 relative
+            short = f"{f:.{digits}g}"
+            if abs(float(short) - f) <= 1e-12 * abs(f):
+                return short
+        return repr(f)
+    return str(v)
+
+
+def settable(name: str, scenarios_file=None, overrides=None) -> list[Settable]:
+    """Every name ``--set`` accepts for scenario ``name``, grouped, with unit, default (its resolved value) and
+    description. Derived from what the resolution accepts (planar: ``scenarios.SETTINGS``, ``TRAJECTORY_KEYS``,
+    the plant's, controller's and trajectory's parameters; spatial: ``spatial_scenarios.SETTINGS``,
+    ``PATH_KEYS`` and its ``_names``), so the two cannot drift apart."""
+    from .scenarios import load_scenario
+    s = load_scenario(name, scenarios_file=scenarios_file, **(overrides or {}))
+    return _spatial_settable(s) if s.family == "spatial" else _planar_settable(s)
+
+
+def _setting_rows(s, names, values) -> list[Settable]:
+    rows = []
+    for key in names:
+        unit, text = SETTING_INFO.get(key, ("", ""))
+        group = "arm" if key == "arm" else "controller" if key == "controller" else "run settings"
+        rows.append(Settable(group, key, _text(values.get(key, s.settings.get(key, ""))), unit, text))
+    return rows
+
+
+def _planar_settable(s) -> list[Settable]:
+    import numpy as np
+    from .controller.laws import controller_parameters
+    from .controller.trajectory import trajectory_parameters
+    from .scenarios import SETTINGS, TRAJECTORY_KEYS, plant_system
+    plant = plant_system(s.arm)
+    n = len(s.theta0)
+    rule = s.settings.get("theta_dot0", "zero")
+    values = {"description": s.description, "arm": s.arm, "controller": s.controller, "stop_time": s.stop_time,
+              "sampling_period": s.sampling_period, "substep": s.substep, "delay": s.delay,
+              "theta0_deg": np.degrees(s.theta0), "theta_dot0": rule if isinstance(rule, str) else list(rule),
+              "theta_dot0_a": s.settings.get("theta_dot0_a", [10.0] * n)}
+    rows = _setting_rows(s, SETTINGS, values)
+    for i, (prm, v) in enumerate(zip(plant.params, s.q)):
+        rows.append(Settable("arm" if i < s.arm_np else "surface/plant", prm.name, _text(v), prm.unit,
+                             prm.description + ("; the controller's follows (controller.NAME: its own only)"
+                                                if prm.name in s.controller_names else "")))
+    for prm, v in zip(controller_parameters(s.controller), s.c):
+        if prm.name not in plant.names:
+            rows.append(Settable("controller", prm.name, _text(v), prm.unit, prm.description))
+    w = dict(zip(s.trajectory_names, s.w))
+    wp = [w[f"traj.waypoint{i}"] for i in range(s.n_waypoints)]
+    lists = {"waypoints_deg": np.degrees(wp), "waypoints": wp,
+             "durations": [w[f"traj.duration{i}"] for i in range(1, s.n_waypoints)]}
+    for key in TRAJECTORY_KEYS:
+        if f"traj.{key}" in w:
+            continue                                   # an alias of traj.KEY (below)
+        unit, text = TRAJECTORY_INFO.get(key, ("", ""))
+        rows.append(Settable("trajectory", key, _text(lists.get(key, "")), unit, text))
+    for prm in trajectory_parameters(s.n_waypoints):
+        short = prm.name[len("traj."):]
+        rows.append(Settable("trajectory", prm.name, _text(w[prm.name]), prm.unit, prm.description,
+                             aliases=(short,) if short in TRAJECTORY_KEYS else ()))
+    return rows
+
+
+def _spatial_settable(s) -> list[Settable]:
+    import numpy as np
+    from .controller.path import N_SEGMENTS, path_parameters
+    from .spatial_scenarios import PATH_KEYS, SETTINGS, _names, table_plant, task_controller
+    plant = table_plant(s.arm)
+    pnames, cnames, wnames, anames = _names(s.arm, s.controller)
+    rule = s.settings.get("theta_dot0", "zero")
+    values = {"description": s.description, "arm": s.arm, "controller": s.controller, "stop_time": s.stop_time,
+              "sampling_period": s.sampling_period, "substep": s.substep, "delay": s.delay, "theta0": s.theta0,
+              "theta0_deg": np.degrees(s.theta0), "theta_dot0": rule if isinstance(rule, str) else list(rule)}
+    rows = _setting_rows(s, SETTINGS, values)
+    shared = set(pnames)
+    for i, (prm, v) in enumerate(zip(plant.params, s.q)):
+        follows = prm.name in cnames or prm.name in wnames
+        rows.append(Settable("arm" if i < s.arm_np else "surface/plant", prm.name, _text(v), prm.unit,
+                             prm.description + ("; the controller's and the path's follow" if follows else "")))
+    for prm, v in zip(task_controller(s.arm, s.controller).params, s.c):
+        if prm.name not in shared:
+            rows.append(Settable("controller", prm.name, _text(v), prm.unit, prm.description))
+    w = dict(zip(s.trajectory_names, s.w))
+    for prm in path_parameters(N_SEGMENTS):
+        if prm.name in shared or prm.name in cnames:
+            continue
+        short = prm.name[len("path."):] if prm.name.startswith("path.") else None
+        rows.append(Settable("path", prm.name, _text(w[prm.name]), prm.unit, prm.description,
+                             aliases=(short,) if short in PATH_KEYS else ()))
+    for key in PATH_KEYS:
+        if f"path.{key}" not in w:
+            unit, text = PATH_INFO.get(key, ("", ""))
+            rows.append(Settable("path", key, "(see the scenario)", unit, text, cli=key not in PATH_INFO))
+    for prm, v in zip(plant.arm.layout.parameters, s.p):
+        rows.append(Settable("model", f"model.{prm.name}", _text(v), prm.unit,
+                             f"the controller's model of the arm: {prm.description}"))
+    assert {r.name for r in rows if r.group == "model"} == {f"model.{a}" for a in anames}
+    return rows
+
+
+def cmd_params(args) -> int:
+    """Every name --set accepts for a scenario: grouped, with default, unit and description."""
+    from .scenarios import load_scenario
+    ov = _overrides(args.assignments)
+    s = load_scenario(args.scenario, scenarios_file=args.scenarios_file, **ov)
+    rows = settable(args.scenario, args.scenarios_file, ov)
+    print(f"{s.name} ({s.family}, {s.controller.upper()}-C, arm {s.arm}): {s.description}")
+    print("Set any NAME below with `--set NAME=VALUE` (repeatable): a list as a,b,c; `__` may stand for `.`; "
+          "plant.NAME or controller.NAME set one side of a name both have.")
+    wn = max(len(r.name + (" (" + ", ".join(r.aliases) + ")" if r.aliases else "")) for r in rows)
+    wd = min(max(len(r.default) for r in rows), 24)
+    wu = max(len(r.unit) for r in rows)
+    for group in PARAM_GROUPS:
+        members = [r for r in rows if r.group == group]
+        if not members:
+            continue
+        print(f"\n{group}:")
+        print(f"  {'NAME'.ljust(wn)}  {'DEFAULT'.ljust(wd)}  {'UNIT'.ljust(wu)}  DESCRIPTION")
+        for r in members:
+            label = r.name + (" (" + ", ".join(r.aliases) + ")" if r.aliases else "")
+            print(f"  {label.ljust(wn)}  {r.default.ljust(wd)}  {r.unit.ljust(wu)}  {r.description}")
+    return 0
 
 
 # ------------------------------------------------------------------ parser
@@ -259,6 +604,23 @@ def cmd_report(args) -> int:
 def _add_engine(p):
     p.add_argument("--engine", choices=sorted(ENGINES), default=DEFAULT_ENGINE,
                    help=f"simulation engine (default: {DEFAULT_ENGINE}; libcosim always has the one-sample delay)")
+
+
+BUILD_DIR_HELP = ("where the FMUs are built and reused (DIR/fmus; unchanged ones are not rebuilt); default: "
+                  "$RNSFMU_BUILD_DIR, else the user cache folder ($XDG_CACHE_HOME/rnsfmu or ~/.cache/rnsfmu)")
+
+
+def _add_build_dir(p):
+    p.add_argument("--build-dir", type=Path, metavar="DIR", help=BUILD_DIR_HELP)
+
+
+def _add_build_dir_to_build(p):
+    """``rnsfmu build``'s ``--build-dir DIR``: the same folder as its ``--out`` (DIR/fmus, DIR/ssp), whose default
+    becomes the build folder every command uses (``engines.build_dir()``: $RNSFMU_BUILD_DIR or the user cache)."""
+    from .engines import build_dir
+    p.add_argument("--build-dir", dest="out", type=Path, metavar="DIR",
+                   help="the same as --out; " + BUILD_DIR_HELP + f" (now: {build_dir()})")
+    p.set_defaults(out=build_dir())
 
 
 def _add_build(p: argparse.ArgumentParser):
@@ -371,13 +733,47 @@ def cmd_export_c(args) -> int:
 def _add_bench(p: argparse.ArgumentParser):
     p.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
     p.add_argument("--quick", action="store_true", help="few repeats (a smoke run; numbers are rough)")
-    p.add_argument("--fmus", type=Path, default=Path("build") / "fmus", help="FMU folder (built if needed)")
+    p.add_argument("--fmus", type=Path, default=None, help="FMU folder (built if needed; default: BUILD_DIR/fmus)")
+    _add_build_dir(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+# The stage functions bench.run_bench calls, with how often (``_study_rows`` also inside ``_panda_study_rows``).
+BENCH_STAGES = {"_law_rows": 2, "_plant_rows": 1, "_panda_rows": 1, "_study_rows": 2, "_panda_study_rows": 1}
 
 
 def cmd_bench(args) -> int:
     """Time the laws, the plant step and a whole study by every route, side by side in one run."""
-    from .bench import run_bench
-    run_bench(quick=args.quick, json_path=args.json, fmu_dir=args.fmus)
+    from . import bench
+    from .engines import build_dir, ensure_fmus
+    from .progress import Progress, say
+    from .scenarios import load_scenario
+    fmu_dir = args.fmus if args.fmus is not None else build_dir(args.build_dir) / "fmus"
+    for name in ("study1-rns", "panda-rns"):                 # the FMUs first: their build is not timed
+        ensure_fmus(load_scenario(name), fmu_dir, say=say, progress=not args.no_progress)
+    # A bar over the bench's stages: each stage function of rnsfmu.bench is wrapped while it runs (one it no
+    # longer has is not counted).
+    saved = {n: getattr(bench, n) for n in BENCH_STAGES if callable(getattr(bench, n, None))}
+    with Progress(sum(BENCH_STAGES[n] for n in saved), label="bench", enabled=not args.no_progress, delay=0.0,
+                  unit="stage") as bar:
+        done = 0
+
+        def wrap(fn):
+            def stage(*a, **kw):
+                nonlocal done
+                try:
+                    return fn(*a, **kw)
+                finally:
+                    done += 1
+                    bar.update(done)
+            return stage
+        try:
+            for n, fn in saved.items():
+                setattr(bench, n, wrap(fn))
+            bench.run_bench(quick=args.quick, json_path=args.json, fmu_dir=fmu_dir)
+        finally:
+            for n, fn in saved.items():
+                setattr(bench, n, fn)
     return 0
 
 
@@ -393,7 +789,9 @@ def cmd_analyze(args) -> int:
 
 
 SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
-    "run": (_add_run, cmd_run, "run one scenario, write its CSV and metrics JSON"),
+    "list": (_add_list, cmd_list, "list the scenarios (planar and spatial) with their descriptions"),
+    "params": (_add_params, cmd_params, "list every name --set accepts for a scenario: unit, default, description"),
+    "run": (_add_run, cmd_run, "run one scenario, write its CSV, metrics JSON and .meta.json (units, provenance)"),
     "report": (_add_report, cmd_report, "run all scenarios, print the comparison table, write the plots"),
     "build": (_add_build, cmd_build, "build the FMUs (plant, RNS-C, OS-C, trajectory) and the scenarios' .ssp"),
     "export-c": (_add_export_c, cmd_export_c, "export a control law as plain C for an embedded target"),
@@ -404,7 +802,10 @@ SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rnsfmu", description="RNS-C / OS-C motion/force control: "
-                                     "reference simulation, FMUs, reports")
+                                     "reference simulation, FMUs, reports",
+                                     epilog="What can I run? `rnsfmu list`. What can I set? `rnsfmu params SCENARIO` "
+                                     "(every name of `--set NAME=VALUE`). FMUs are built once into the build folder "
+                                     "(--build-dir, $RNSFMU_BUILD_DIR, default ~/.cache/rnsfmu) and reused.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (add, handler, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)

@@ -5,32 +5,126 @@
   Gauss-Seidel, or Jacobi with the one-sample delay;
 * ``libcosim``: the same ``.ssp`` on libcosim (always Jacobi).
 
+The FMUs go to one build folder, ``build_dir()``: ``--build-dir``, else ``$RNSFMU_BUILD_DIR``, else the user
+cache folder (``user_cache_dir``); ``prepare`` builds (``ensure_fmus``: what it rebuilt) and packs before a run
+starts, so a run's time is the run's alone; ``fmu_guids`` reads the GUIDs of the FMUs that ran.
+
 The generic SSP layer (``rnsfmu.ssp``: archives, runners) knows no scenario; this module turns a scenario
 into an archive (``planar_system`` for the planar system, ``spatial_system`` for the spatial one) and a run's
 signals back into the study's Table and figures.
 """
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
-DEFAULT_BUILD = Path("build")
+BUILD_DIR_ENV = "RNSFMU_BUILD_DIR"
+
+
+def user_cache_dir(app: str = "rnsfmu") -> Path:
+    """The per-user cache folder of ``app`` (the platformdirs rule): ``$XDG_CACHE_HOME/app`` or ``~/.cache/app``
+    (Linux and other POSIX), ``~/Library/Caches/app`` (macOS), ``%LOCALAPPDATA%\\app\\Cache`` (Windows)."""
+    if sys.platform == "win32":
+        base = os.environ.get("LOCALAPPDATA") or str(Path.home() / "AppData" / "Local")
+        return Path(base) / app / "Cache"
+    if sys.platform == "darwin":
+        return Path.home() / "Library" / "Caches" / app
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    base = Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".cache"   # the XDG spec: relative is invalid
+    return base / app
+
+
+def build_dir(explicit=None) -> Path:
+    """Where the FMUs are built (``<it>/fmus``): ``explicit`` (``--build-dir``), else ``$RNSFMU_BUILD_DIR``, else
+    the user cache folder (``user_cache_dir()``). The one place every command builds into and reuses from."""
+    if explicit is not None and str(explicit) != "":
+        return Path(explicit).expanduser()
+    env = os.environ.get(BUILD_DIR_ENV, "")
+    return Path(env).expanduser() if env else user_cache_dir()
 
 
 def _is_ssp(x) -> bool:
     return isinstance(x, (str, Path)) and str(x).endswith(".ssp")
 
 
-def build_fmus(scenario, fmu_dir, progress=None) -> Path:
-    """Build (or reuse) the FMUs the scenario's system needs into ``fmu_dir``."""
-    fmu_dir = Path(fmu_dir)
+def fmu_specs(scenario) -> list:
+    """The FmuSpecs of the FMUs the scenario's system needs (planar: the four of the paper's arm)."""
     if scenario.family == "spatial":
-        from .fmu.spatial_models import build_arm
+        from .fmu.spatial_models import arm_specs
         from .plant.arms import arm_description, resolve_arm
         arm = resolve_arm(scenario.settings.get("arm", scenario.arm))       # a URDF arm: its table
-        build_arm(arm_description(arm), fmu_dir, name=arm, progress=progress)
-    else:
-        from .fmu.models import build_all
-        build_all(fmu_dir, progress=progress)
+        return arm_specs(arm_description(arm), name=arm)
+    from .fmu.models import all_specs
+    return all_specs()
+
+
+def _stale(spec, fmu_dir: Path) -> bool:
+    """Whether the builder will rebuild ``spec``: its ``needs_build(spec, out_dir)`` when it has one, else its rule
+    (the .fmu, and the first line of its stamp equal to ``input_hash``); True when in doubt. Only for the message
+    before a build: what was built is read off the files afterwards (``ensure_fmus``)."""
+    from .fmu import builder
+    if callable(getattr(builder, "needs_build", None)):
+        try:
+            return bool(builder.needs_build(spec, fmu_dir))
+        except Exception:  # noqa: BLE001
+            return True
+    mid = spec.model_identifier
+    stamp = fmu_dir / mid / "build.sha256"
+    if not (fmu_dir / f"{mid}.fmu").is_file() or not stamp.is_file():
+        return True
+    try:
+        first = stamp.read_text().split("\n", 1)[0].strip()
+        return first != builder.input_hash(spec, "-O2")
+    except Exception:  # noqa: BLE001 - a changed builder: say "building", the files tell the truth
+        return True
+
+
+def _fingerprint(path: Path):
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns, st.st_size
+
+
+def ensure_fmus(scenario, fmu_dir, say=None, progress: bool = False) -> list[str]:
+    """Build the FMUs the scenario needs into ``fmu_dir`` (unchanged ones are skipped); the model identifiers
+    actually (re)built. ``say(text)`` is told "building ID into DIR" before each build (nothing when nothing is
+    built); ``progress``: a bar over the FMUs being built (on a terminal)."""
+    from .fmu.builder import build_fmu
+    from .progress import Progress
+    fmu_dir = Path(fmu_dir)
+    specs = fmu_specs(scenario)
+    stale = {id(s) for s in specs if _stale(s, fmu_dir)}
+    built = []
+    with Progress(len(stale), label="building FMUs", enabled=progress and bool(stale), delay=0.0,
+                  unit="FMU") as bar:
+        for spec in specs:
+            mid = spec.model_identifier
+            fmu = fmu_dir / f"{mid}.fmu"
+            before = _fingerprint(fmu)
+            if id(spec) in stale and say:
+                say(f"building {mid} into {fmu_dir}")
+            build_fmu(spec, fmu_dir)
+            if _fingerprint(fmu) != before:
+                built.append(mid)
+                if id(spec) not in stale and say:
+                    say(f"built {mid} into {fmu_dir}")
+            if id(spec) in stale:
+                bar.update(sum(1 for s in specs[:specs.index(spec) + 1] if id(s) in stale))
+    return built
+
+
+def build_fmus(scenario, fmu_dir, progress=None) -> Path:
+    """Build (or reuse) the FMUs the scenario's system needs into ``fmu_dir``; ``progress(model_identifier)`` is
+    called before each one (built or skipped). Returns ``fmu_dir`` (``ensure_fmus``: what was built)."""
+    from .fmu.builder import build_fmu
+    fmu_dir = Path(fmu_dir)
+    for spec in fmu_specs(scenario):
+        if progress:
+            progress(spec.model_identifier)
+        build_fmu(spec, fmu_dir)
     return fmu_dir
 
 
@@ -44,13 +138,46 @@ def pack(scenario, fmu_dir, out_dir) -> Path:
 
 
 def ssp_path(scenario_or_path, out_dir=None, fmu_dir=None) -> Path:
-    """An .ssp path as it is; a scenario packed (FMUs built into ``fmu_dir``, default build/fmus) into out_dir/ssp."""
+    """An .ssp path as it is; a scenario packed (FMUs built into ``fmu_dir``, default ``build_dir()/fmus``) into
+    out_dir/ssp (default ``build_dir()/ssp``)."""
+    return prepare(scenario_or_path, out_dir, fmu_dir)[0]
+
+
+def prepare(scenario_or_path, out_dir=None, fmu_dir=None, say=None, progress: bool = False) -> tuple[Path, list[str]]:
+    """What a run of an FMU engine needs before it starts: (the .ssp, the model identifiers built). An .ssp path
+    as it is (nothing built); a scenario's FMUs built into ``fmu_dir`` (default ``build_dir()/fmus``; see
+    ``ensure_fmus`` for ``say``, ``progress``) and its .ssp packed into ``out_dir/ssp`` (default
+    ``build_dir()/ssp``)."""
     if _is_ssp(scenario_or_path):
-        return Path(scenario_or_path)
-    fmu_dir = Path(fmu_dir) if fmu_dir is not None else DEFAULT_BUILD / "fmus"
-    build_fmus(scenario_or_path, fmu_dir)
-    root = Path(out_dir) if out_dir is not None else DEFAULT_BUILD
-    return pack(scenario_or_path, fmu_dir, root / "ssp")
+        return Path(scenario_or_path), []
+    fmu_dir = Path(fmu_dir) if fmu_dir is not None else build_dir() / "fmus"
+    built = ensure_fmus(scenario_or_path, fmu_dir, say=say, progress=progress)
+    root = Path(out_dir) if out_dir is not None else build_dir()
+    return pack(scenario_or_path, fmu_dir, root / "ssp"), built
+
+
+def fmu_guids(ssp, models: dict) -> dict[str, dict[str, str]]:
+    """component -> {"model_identifier", "guid"} of the FMUs in the archive ``ssp`` that ran (``models``: a run's
+    ``RawResult.models``, component -> model identifier), read from their modelDescription.xml; the GUID is
+    None for a model the archive does not hold."""
+    from lxml import etree
+    from .ssp import archive
+    label = str(ssp)
+    guids = {}
+    with archive.open_zip(Path(ssp), label) as z:
+        for info in archive.vet(z, label):
+            if not info.filename.lower().endswith(".fmu"):
+                continue
+            where = f"{label}/{info.filename}"
+            with archive.vet_fmu(archive.read(z, info, label), where) as fz:
+                md = archive.read(fz, "modelDescription.xml", where)
+            parser = etree.XMLParser(resolve_entities=False, load_dtd=False, no_network=True)
+            root = etree.fromstring(md, parser)
+            cs = root.find("CoSimulation")
+            mid = cs.get("modelIdentifier") if cs is not None else None
+            if mid:
+                guids[mid] = root.get("guid")
+    return {comp: {"model_identifier": mid, "guid": guids.get(mid)} for comp, mid in sorted(models.items())}
 
 
 def to_table(raw, scenario=None):
@@ -88,22 +215,24 @@ def file_scenario(raw):
 
 
 def run_ssp(scenario_or_path, algorithm="gauss-seidel", step=None, stop=None, progress=False, out_dir=None,
-            fmu_dir=None):
-    """Run on fmpy; the study's Table (``.raw``: the signals)."""
+            fmu_dir=None, ssp=None):
+    """Run on fmpy; the study's Table (``.raw``: the signals). ``ssp``: the scenario's archive already packed
+    (``prepare``), so nothing is built here."""
     from .progress import Progress
     from .ssp import simulate
     bar = (lambda total, label: Progress(total, label=label)) if progress else None
-    raw = simulate(ssp_path(scenario_or_path, out_dir, fmu_dir), algorithm=algorithm, step=step, stop=stop,
-                   progress=bar)
+    path = Path(ssp) if ssp is not None else ssp_path(scenario_or_path, out_dir, fmu_dir)
+    raw = simulate(path, algorithm=algorithm, step=step, stop=stop, progress=bar)
     t = to_table(raw, None if _is_ssp(scenario_or_path) else scenario_or_path)
     t.raw = raw
     return t
 
 
-def run_ssp_libcosim(scenario_or_path, step=None, stop=None, progress=False, out_dir=None, fmu_dir=None):
-    """Run on libcosim (Jacobi); the same Table."""
+def run_ssp_libcosim(scenario_or_path, step=None, stop=None, progress=False, out_dir=None, fmu_dir=None, ssp=None):
+    """Run on libcosim (Jacobi); the same Table (``ssp``: as ``run_ssp``)."""
     from .ssp.cosim import simulate_libcosim
-    raw = simulate_libcosim(ssp_path(scenario_or_path, out_dir, fmu_dir), step=step, stop=stop, progress=progress)
+    path = Path(ssp) if ssp is not None else ssp_path(scenario_or_path, out_dir, fmu_dir)
+    raw = simulate_libcosim(path, step=step, stop=stop, progress=progress)
     t = to_table(raw, None if _is_ssp(scenario_or_path) else scenario_or_path)
     t.raw = raw
     return t
@@ -125,9 +254,9 @@ def run_libcosim(scenario_or_path, out_dir=None, delay=None, progress=False, fmu
     return run_ssp_libcosim(scenario_or_path, progress=progress, out_dir=out_dir, fmu_dir=fmu_dir, **opts)
 
 
-def run_reference(scenario, out_dir=None, delay=None, progress=True):
-    """Engine ``reference``: the reference simulation (no FMUs)."""
-    del out_dir
+def run_reference(scenario, out_dir=None, delay=None, progress=True, **unused):
+    """Engine ``reference``: the reference simulation (no FMUs; ``ssp``, ``fmu_dir`` ignored)."""
+    del out_dir, unused
     if scenario.family == "spatial":
         from .spatial_study import simulate
     else:

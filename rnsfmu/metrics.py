@@ -176,9 +176,83 @@ def nullspace_metrics(table: Table, kind: str | None = None) -> dict[str, float]
     }
 
 
+def _clean(v):
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
 def write_json(metrics: dict, path) -> Path:
+    """NAME.json: the figures, one number each (null for NaN), by name; their units and the run's provenance are in
+    the sidecar NAME.meta.json (``write_meta``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else float(v)) for k, v in metrics.items()}
     path.write_text(json.dumps(clean, indent=2) + "\n")
     return path
+
+
+# ------------------------------------------------------------------ units (of the CSV columns and the figures)
+
+_COLUMN_UNITS = {           # exact names (planar and spatial record columns; FMI unit spelling)
+    "t": "s", "f_normal": "N", "kinetic_energy": "J", "x": "m", "v": "m/s", "force_error": "N",
+    "x_des": "m", "v_des": "m/s", "a_des": "m/s2", "f_des": "N", "qd_norm": "rad/s", "nullspace_J": "rad/s",
+    "nullspace_MAl": "rad/s", "nullspace_JM": "rad/s", "position_error": "m", "orientation_error": "rad",
+    "saturated": "1", "damping_active": "1", "damping_factor": "1",
+}
+_COLUMN_PREFIXES = (        # (prefix, unit), first match wins
+    ("theta_dot[", "rad/s"), ("theta[", "rad"), ("tau_cmd[", "N.m"), ("tau[", "N.m"), ("ee_", "m"),
+    ("base_force_", "N"), ("base_moment_", "N.m"), ("F_B_force_", "N"), ("F_B_moment_", "N.m"), ("F_B_", "N"),
+    ("cond_", "1"), ("p_des_", "m"), ("v_des_", "m/s"), ("a_des_", "m/s2"),
+)
+
+
+def column_unit(name: str) -> str | None:
+    """The unit of a record column (planar ``record_columns``, spatial ``spatial_study.record_columns``); None
+    for a column this table does not know."""
+    if name in _COLUMN_UNITS:
+        return _COLUMN_UNITS[name]
+    for prefix, unit in _COLUMN_PREFIXES:
+        if name.startswith(prefix):
+            return unit
+    return None
+
+
+_FIGURE_UNITS = {
+    # planar (compute_metrics, nullspace_metrics)
+    "peak_qd_norm": "rad/s", "peak_qd_time": "s", "residual_qd_norm": "rad/s", "half_cycle_qd_norm": "rad/s",
+    "max_tangential_error": "m", "max_force_error": "N", "max_force_error_after_1s": "N",
+    "max_cond_mobility": "1", "max_cond_coupling": "1", "kinetic_energy_half_cycle": "J",
+    "max_kinetic_energy": "J", "max_abs_tau": "N.m", "nullspace_qd_0": "rad/s", "nullspace_qd_1s": "rad/s",
+    "nullspace_qd_end": "rad/s", "nullspace_decay_rate": "1/s", "max_ee_error": "m", "final_ee_error": "m",
+    # spatial (spatial_study.compute_metrics)
+    "max_position_error": "m", "max_orientation_error": "rad", "final_drift": "rad", "max_tau_ratio": "1",
+    "max_qd_ratio": "1", "max_range_excess": "rad", "max_cond_position": "1", "finite": "1",
+}
+_FIGURE_PATTERNS = (("qd_norm_", "rad/s"), ("drift_", "rad"), ("kinetic_energy_", "J"))   # NAME_k per check time
+
+
+def figure_unit(name: str) -> str | None:
+    """The unit of a figure of NAME.json (planar or spatial); None for one this table does not know."""
+    if name in _FIGURE_UNITS:
+        return _FIGURE_UNITS[name]
+    for prefix, unit in _FIGURE_PATTERNS:
+        if name.startswith(prefix) and name[len(prefix):].isdigit():
+            return unit
+    return None
+
+
+def write_meta(path, provenance: dict, columns=(), metrics=None) -> Path:
+    """NAME.meta.json beside NAME.csv and NAME.json: ``provenance`` (scenario, engine, overrides, version, FMU GUIDs,
+    date ...), ``columns`` (the unit of every CSV column, in CSV order) and ``units`` (of every figure of NAME.json).
+    A sidecar, so the CSV stays a plain one-header table and NAME.json stays one number per figure."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"provenance": {k: _clean(v) for k, v in provenance.items()},
+           "columns": {c: column_unit(c) for c in columns},
+           "units": {k: figure_unit(k) for k in (metrics or {})}}
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+    return path
+
+
+def read_meta(path) -> dict:
+    """The sidecar written by ``write_meta``."""
+    return json.loads(Path(path).read_text())

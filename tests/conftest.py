@@ -1,10 +1,16 @@
-"""Shared fixtures: the project's FMUs, built once per test session into build/fmus (skipped when up to date)."""
+"""Shared fixtures: the project's FMUs, built once per test session into build/fmus (skipped when up to date).
+
+The CLI's build folder (``rnsfmu.engines.build_dir``: --build-dir, else $RNSFMU_BUILD_DIR, else the user cache) is
+the repository's build/ in every test, so the commands the tests run reuse these FMUs (and so does .ci/run's
+``rnsfmu build``)."""
+import os
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FMU_DIR = ROOT / "build" / "fmus"
+os.environ["RNSFMU_BUILD_DIR"] = str(ROOT / "build")
 
 
 @pytest.fixture(scope="session")
