@@ -74,8 +74,13 @@ def _stale(spec, fmu_dir: Path) -> bool:
     if not (fmu_dir / f"{mid}.fmu").is_file() or not stamp.is_file():
         return True
     try:
-        first = stamp.read_text().split("\n", 1)[0].strip()
-        return first != builder.input_hash(spec, "-O2")
+        if all(hasattr(builder, n) for n in ("platform_keys", "_base_hash", "_stamp_keys", "buildable",
+                                             "_default_platforms")):
+            # the per-platform stamp: reused when it has the key of every platform build_fmu would build now
+            keys = builder.platform_keys(builder._base_hash(spec, "-O2"), builder.buildable(builder._default_platforms))
+            have = builder._stamp_keys(stamp)
+            return not all(have.get(p) == k for p, k in keys.items())
+        return stamp.read_text().split("\n", 1)[0].strip() != builder.input_hash(spec, "-O2")
     except Exception:  # noqa: BLE001 - a changed builder: say "building", the files tell the truth
         return True
 
