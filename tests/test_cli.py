@@ -19,5 +19,5 @@ def test_cli_build_writes_fmus_and_ssp(tmp_path, fmus):
     for path in fmus.values():                     # reuse the session's FMUs: only the packing is new
         shutil.copytree(path.parent / path.stem, fmu_dir / path.stem)
         shutil.copy(path, fmu_dir / path.name)
-    assert main(["build", "--out", str(tmp_path)]) == 0
+    assert main(["build", "--platforms", "linux64", "--out", str(tmp_path)]) == 0
     assert {p.stem for p in (tmp_path / "ssp").glob("*.ssp")} == set(scenario_names("planar"))

@@ -123,7 +123,7 @@ def test_cli_build_urdf_makes_the_scenarios_fmus(arm_fmus, capsys):
     from rnsfmu.cli import main
     stamps = {mid: (FMU_DIR / mid / "build.sha256").read_text() for mid in arm_fmus["xarm7"]}
     mtimes = {mid: p.stat().st_mtime_ns for mid, p in arm_fmus["xarm7"].items()}
-    assert main(["build", "--urdf", str(XARM7), "--root", "link_base", "--tip", "link_eef",
+    assert main(["build", "--platforms", "linux64", "--urdf", str(XARM7), "--root", "link_base", "--tip", "link_eef",
                  "--q0", ",".join(map(str, XARM7_Q0)), "--name", "xarm7", "--out", str(FMU_DIR.parent)]) == 0
     printed = capsys.readouterr().out.split()
     assert sorted(Path(p).name for p in printed) == sorted(f"{m}.fmu" for m in arm_fmus["xarm7"])

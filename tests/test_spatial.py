@@ -328,7 +328,7 @@ def test_cli_build_arm_packs_the_spatial_scenarios(panda_fmus, tmp_path):
     for path in panda_fmus.values():                 # reuse the session's FMUs: only the packing is new
         shutil.copytree(path.parent / path.stem, fmu_dir / path.stem)
         shutil.copy(path, fmu_dir / path.name)
-    assert main(["build", "--arm", "panda", "--out", str(tmp_path)]) == 0
+    assert main(["build", "--arm", "panda", "--platforms", "linux64", "--out", str(tmp_path)]) == 0
     assert {p.stem for p in (tmp_path / "ssp").glob("*.ssp")} == set(scenario_names("spatial"))
     assert main(["build", "--arm", "nosuch", "--out", str(tmp_path)]) == 2
 
