@@ -121,6 +121,11 @@ CRAFTED = {
 }
 
 
+def _error_lines(err: str) -> list[str]:
+    """stderr without the 'building ID into DIR' lines a stale build folder adds (the FMUs are then rebuilt)."""
+    return [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("building ")]
+
+
 def _tree(root: Path) -> set[str]:
     return {str(p.relative_to(root)) for p in root.rglob("*")}
 
@@ -146,7 +151,7 @@ def test_crafted_archive_is_refused_and_writes_nothing(case, engine, base, sandb
     rc = cli.main(["run", str(crafted), "--engine", engine, "--out", str(cwd / "out"), "--no-progress"])
     err = capfd.readouterr().err
     assert rc == 2, err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
+    lines = _error_lines(err)
     assert len(lines) == 1 and lines[0].startswith("rnsfmu: error:") and "Traceback" not in err, err
     new = _tree(root) - before
     assert not [p for p in new if not p.startswith(str((cwd / "out").relative_to(root)))], new
@@ -227,7 +232,7 @@ def test_bad_values_are_refused_before_any_fmu_runs(assignment, message, engine,
     rc = cli.main(["run", "study1-rns", "--engine", engine, "--set", assignment, "--out", str(tmp_path),
                    "--no-progress"])
     err = capsys.readouterr().err
-    assert rc == 2 and message in err and len(err.strip().splitlines()) == 1, err
+    assert rc == 2 and message in err and len(_error_lines(err)) == 1, err
     assert not list(tmp_path.iterdir())
 
 
@@ -236,7 +241,8 @@ def test_a_run_that_fails_in_the_fmus_exits_1_with_one_line(assignment, fmus, tm
     rc = cli.main(["run", "study1-rns", "--set", assignment, "--set", "stop_time=0.1", "--out", str(tmp_path),
                    "--no-progress"])
     err = capsys.readouterr().err
-    assert rc == 1 and err.startswith("rnsfmu: error: component ") and len(err.strip().splitlines()) == 1, err
+    lines = _error_lines(err)
+    assert rc == 1 and len(lines) == 1 and lines[0].startswith("rnsfmu: error: component "), err
     assert "Traceback" not in err
     header = (tmp_path / "study1-rns.csv").read_text().splitlines()[0]
     assert header.startswith("t,")                               # the rows so far (maybe none) are kept
