@@ -49,6 +49,15 @@ def environment_parameters(desc: ArmDescription, radius=0.5, stiffness=5.0e4, da
     ]
 
 
+def rk4_step(ode, x, u, q, h):
+    """One classical RK4 step of ``ode(x, u, q)`` with u held (SX or MX expressions)."""
+    k1 = ode(x, u, q)
+    k2 = ode(x + h / 2 * k1, u, q)
+    k3 = ode(x + h / 2 * k2, u, q)
+    k4 = ode(x + h * k3, u, q)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
 class ArmPlant:
     """What every plant shares: the arm's parameters then the environment's, as one flat vector ``q``."""
 
@@ -111,12 +120,8 @@ class PlantSystem(ArmPlant):
         x, tau = ca.SX.sym("x", 2 * n), ca.SX.sym("tau", n)
         q, h = ca.SX.sym("q", self.nq), ca.SX.sym("h")
         ode = ca.Function("plant_ode", [x, tau, q], [self.ode(x, tau, q)], ["x", "tau", "q"], ["x_dot"])
-        k1 = ode(x, tau, q)
-        k2 = ode(x + h / 2 * k1, tau, q)
-        k3 = ode(x + h / 2 * k2, tau, q)
-        k4 = ode(x + h * k3, tau, q)
-        rk4 = ca.Function("plant_rk4", [x, tau, q, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
-                          ["x", "tau", "q", "h"], ["x_next"])
+        rk4 = ca.Function("plant_rk4", [x, tau, q, h], [rk4_step(ode, x, tau, q, h)], ["x", "tau", "q", "h"],
+                          ["x_next"])
         theta, theta_dot = x[:n], x[n:]
         p, _ = self.split(q)
         c, pos, vel, kin = self.contact(theta, theta_dot, q)

@@ -25,7 +25,7 @@ from .description import ArmDescription, DescriptionError
 from .dynamics import ArmModel
 from .parameters import POSITIVE_STIFFNESS, Parameter
 from .recursive import RecursiveArm, _cross
-from .system import ArmPlant
+from .system import ArmPlant, rk4_step
 
 S_MIN = 1e-12        # m/s, regularises |v_t| at rest
 
@@ -149,12 +149,8 @@ class TablePlant(ArmPlant):
         # RK4 as an MX graph calling the compact SX ODE four times: the generated C keeps one copy of the
         # dynamics (about 2x faster than the four copies inlined into one SX function, measured)
         X, T, Q, H = ca.MX.sym("x", 2 * n), ca.MX.sym("tau", n), ca.MX.sym("q", self.nq), ca.MX.sym("h")
-        k1 = ode(X, T, Q)
-        k2 = ode(X + H / 2 * k1, T, Q)
-        k3 = ode(X + H / 2 * k2, T, Q)
-        k4 = ode(X + H * k3, T, Q)
-        rk4 = ca.Function("table_plant_rk4", [X, T, Q, H], [X + H / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
-                          ["x", "tau", "q", "h"], ["x_next"])
+        rk4 = ca.Function("table_plant_rk4", [X, T, Q, H], [rk4_step(ode, X, T, Q, H)], ["x", "tau", "q", "h"],
+                          ["x_next"])
         theta, theta_dot = x[:n], x[n:]
         c, pos, vel, _, base, ke = self._terms(theta, theta_dot, tau, q)
         outputs = ca.Function(
