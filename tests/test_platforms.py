@@ -321,7 +321,9 @@ def test_win64_default_run_equals_linux64_under_wine(full_set, drivers, mid, tmp
     a = np.loadtxt(lin.stdout.splitlines(), ndmin=2)
     b = np.loadtxt(win.stdout.splitlines(), ndmin=2)
     assert a.shape == b.shape and a.shape[0] > 1000 and a.shape[1] == len(vrs) + 1
-    assert np.all(np.isfinite(a)) and np.ptp(a[:, 1:], axis=0).max() > 0     # outputs that move
+    assert np.all(np.isfinite(a)) and np.abs(a[:, 1:]).max() > 0     # not a comparison of zeros
+    if mid == "rnsfmu_trajectory":          # the others sit at their start values without connected inputs
+        assert np.ptp(a[:, 1:], axis=0).max() > 0                        # outputs that move with time
     worst = float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(a))))
     print(f"\n[{mid}] win64 under wine vs linux64: {a.shape[0]} steps x {len(vrs)} outputs, worst {worst:.3g}")
     np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
