@@ -49,20 +49,11 @@ def connections(n: int, axes=("x", "z")) -> list[tuple[str, str, str, str]]:
 
 def parameter_values(scenario) -> dict[str, dict[str, float]]:
     """component -> {FMU parameter name: value}, all from the resolved scenario."""
-    s = scenario
-    n = len(s.theta0)
-    plant = dict(zip(s.plant_names, map(float, s.q)))
-    plant.update({f"theta0[{k + 1}]": float(v) for k, v in enumerate(s.theta0)})
-    plant.update({f"theta_dot0[{k + 1}]": float(v) for k, v in enumerate(s.theta_dot0)})
-    plant["substep"] = float(s.substep)
-    controller = dict(zip(s.controller_names, map(float, s.c)))
-    controller.update(zip(s.plant_names[:s.arm_np], map(float, s.p)))
+    v = scenario.fmu_values()
     # No start values for the controller's inputs: they come from the connections (FMI/SSP importers need not
     # honour start values of inputs), and the law is finite at any input, the stretched arm theta = 0 included
     # (damped inverses, controller/laws.py).
-    trajectory = dict(zip(s.trajectory_names, map(float, s.w)))
-    assert len(plant) == len(s.plant_names) + 2 * n + 1
-    return {"trajectory": trajectory, "controller": controller, "plant": plant}
+    return {"trajectory": v["reference"], "controller": v["controller"], "plant": v["plant"]}
 
 
 def _fmus(s, fmu_dir) -> dict[str, Path]:

@@ -243,6 +243,18 @@ class Scenario:
                 return float(vec[names.index(key)])
         raise ScenarioError(f"scenario {self.name!r} has no parameter {name!r}")
 
+    def fmu_values(self) -> dict[str, dict[str, float]]:
+        """The FMU parameter values of the plant ({model, theta0[k], theta_dot0[k], substep}), the controller
+        ({its parameters, the arm model p}) and the reference ({its parameters}), by FMU variable name."""
+        plant = dict(zip(self.plant_names, map(float, self.q)))
+        plant.update({f"theta0[{k + 1}]": float(v) for k, v in enumerate(self.theta0)})
+        plant.update({f"theta_dot0[{k + 1}]": float(v) for k, v in enumerate(self.theta_dot0)})
+        plant["substep"] = float(self.substep)
+        controller = dict(zip(self.controller_names, map(float, self.c)))
+        controller.update(zip(self.plant_names[:self.arm_np], map(float, self.p)))
+        return {"plant": plant, "controller": controller,
+                "reference": dict(zip(self.trajectory_names, map(float, self.w)))}
+
     def parameters(self) -> dict[str, dict[str, float]]:
         """All parameters, by section: {'plant': {...}, 'controller': {...}, 'trajectory': {...}, 'initial': {...}}."""
         n = len(self.theta0)

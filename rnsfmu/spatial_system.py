@@ -41,13 +41,8 @@ def connections(n: int) -> list[tuple[str, str, str, str]]:
 
 def parameter_values(s) -> dict[str, dict[str, float]]:
     """component -> {FMU parameter name: value}, all from the resolved scenario."""
-    plant = dict(zip(s.plant_names, map(float, s.q)))
-    plant.update({f"theta0[{k + 1}]": float(v) for k, v in enumerate(s.theta0)})
-    plant.update({f"theta_dot0[{k + 1}]": float(v) for k, v in enumerate(s.theta_dot0)})
-    plant["substep"] = float(s.substep)
-    controller = dict(zip(s.controller_names, map(float, s.c)))
-    controller.update(zip(s.plant_names[:s.arm_np], map(float, s.p)))
-    return {"path": dict(zip(s.trajectory_names, map(float, s.w))), "controller": controller, "plant": plant}
+    v = s.fmu_values()
+    return {"path": v["reference"], "controller": v["controller"], "plant": v["plant"]}
 
 
 def build_spatial_ssp(s, fmu_dir, out_dir) -> Path:
