@@ -64,7 +64,10 @@ COND_MAX = 1.0e16     # the cond_* diagnostics at (numerically) singular configu
 
 def controller_parameters(kind: str, centre=(1.41421356, 1.91421356), radius=0.5, convex=False,
                           origin_angle=-math.pi / 2) -> list[Parameter]:
-    """The controller's own parameters (not the arm's), in the order of the vector ``c``."""
+    """The controller's own parameters (not the arm's), in the order of the vector ``c``.
+
+    ``centre``, ``radius`` and ``convex`` are the defaults of the controller's surface model; the FMU specs pass the
+    plant's own values (``Controller(arm, kind, surface=...)``), so the two agree to the last digit."""
     if kind not in KINDS:
         raise DescriptionError(f"unknown controller kind {kind!r}; expected one of {KINDS}")
     params = [
@@ -143,12 +146,13 @@ def _damped_inv2(A, threshold, lam_max):
 class Controller:
     """Builds the casadi Function of one law for a planar arm model."""
 
-    def __init__(self, arm: ArmModel, kind: str):
+    def __init__(self, arm: ArmModel, kind: str, surface: dict | None = None):
+        """``surface``: defaults of the surface model (``centre``, ``radius``, ``convex``), usually the plant's."""
         if kind not in KINDS:
             raise DescriptionError(f"unknown controller kind {kind!r}; expected one of {KINDS}")
         self.arm, self.kind = arm, kind
         self.rns = PlanarRNSModel(arm)
-        self.params = controller_parameters(kind)
+        self.params = controller_parameters(kind, **(surface or {}))
         self.names = [p.name for p in self.params]
         self.index = {n: i for i, n in enumerate(self.names)}
         self.values = np.array([p.value for p in self.params])

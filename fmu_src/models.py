@@ -95,7 +95,7 @@ CONTROLLER_TUNABLE = ("kp", "kd", "kf", "k_null", "k_rl", "fb_mode", "printed_33
 def controller_spec(kind: str, plant: PlantSystem | None = None, model_identifier=None) -> FmuSpec:
     """RNS-C or OS-C: torque as a direct-feedthrough function of the inputs at the same time."""
     plant = plant or PlantSystem(paper_arm())
-    ctrl = Controller(plant.arm, kind)
+    ctrl = Controller(plant.arm, kind, surface=plant.surface_model())
     law = ctrl.function()
     n, axes = plant.n, ["xyz"[a] for a in plant.desc.plane]
     params = _param_vars(ctrl.params, CONTROLLER_TUNABLE) + _param_vars(plant.arm.layout.parameters)

@@ -86,6 +86,14 @@ class PlantSystem(ArmPlant):
         self.plane = list(desc.plane)
         self._set_parameters(environment_parameters(desc, **environment))
 
+    def surface_model(self) -> dict:
+        """The surface's default geometry (centre, radius, convex), for a controller's own surface model."""
+        ax = "xyz"
+        v = {p.name: p.value for p in self.params}
+        a, b = (ax[i] for i in self.plane)
+        return {"centre": (v[f"surface.centre_{a}"], v[f"surface.centre_{b}"]), "radius": v["surface.radius"],
+                "convex": bool(v["surface.convex"])}
+
     def split(self, q):
         na = self.arm.np
         return q[:na], q[na:]
