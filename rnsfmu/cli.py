@@ -715,17 +715,23 @@ def cmd_export_c(args) -> int:
     from .fmu.export_c import export_c
     from .scenarios import load_scenario, plant_system
     plant = plant_system()
-    ctrl = Controller(plant.arm, args.controller)
+    ctrl = Controller(plant.arm, args.controller, surface=plant.surface_model())
     sc = load_scenario(f"study1-{args.controller}")        # defaults: the study's parameters
 
     def with_values(params, values):
         return [dataclasses.replace(p, value=float(v)) for p, v in zip(params, values)]
 
-    example = dict(theta=sc.theta0, theta_dot=np.zeros(plant.n), f_meas=0.0, x_des=0.0, v_des=0.0,
-                   a_des=0.0, f_des=0.0, base_force=np.zeros(2))
+    # A situation in which the law has work to do: the arm at rest at the study's start pose, in contact but
+    # pressing with 2 N less than the 10 N wanted, the reference 1 cm ahead along the arc and accelerating.
+    example = dict(theta=sc.theta0, theta_dot=np.zeros(plant.n), f_meas=8.0, x_des=0.01, v_des=0.05,
+                   a_des=0.2, f_des=10.0, base_force=np.zeros(2))
+    caption = ("The situation: the arm at rest at the study's start pose (theta0), pressing on the surface with\n"
+               "f_meas = 8 N where f_des = 10 N is wanted, the reference 1 cm ahead along the arc (x_des = 0.01 m,\n"
+               "v_des = 0.05 m/s, a_des = 0.2 m/s2). The law answers with torques of the order of 10 N.m.")
     out = export_c(ctrl.function(), {"c": with_values(ctrl.params, sc.c), "p": with_values(
         plant.arm.layout.parameters, sc.p)}, args.dir, example,
-        description=f"{args.controller.upper()}-C motion/force control law for the paper's 3R arm")
+        description=f"{args.controller.upper()}-C motion/force control law for the paper's 3R arm",
+        example_caption=caption)
     print(f"wrote {out}; build the example with: make -C {out}")
     return 0
 

@@ -306,3 +306,46 @@ def test_report_with_set_needs_out(tmp_path, monkeypatch, capsys):
                      "--no-plots", "--no-progress"]) == 2
     assert "give --out DIR" in capsys.readouterr().err
     assert not (tmp_path / "results").exists()
+
+
+# ------------------------------------------------------------------ small but visible (item 8)
+def test_controller_surface_defaults_equal_the_plants_exactly(fmus):
+    """The controller FMUs' surface.centre_* start values are the plant's, to the last digit (no rounding), so a
+    stand-alone controller at its default inputs (theta = theta0) sees the EE exactly at the arc's start, x = 0."""
+    from fmpy import read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy import extract
+    plant = {v.name: float(v.start) for v in read_model_description(str(fmus["rnsfmu_plant"])).modelVariables
+             if v.name.startswith("surface.centre")}
+    assert len(plant) == 2
+    for kind in ("rns", "os"):
+        path = fmus[f"rnsfmu_{kind}_controller"]
+        md = read_model_description(str(path))
+        ctrl = {v.name: float(v.start) for v in md.modelVariables if v.name.startswith("surface.centre")}
+        assert ctrl == plant
+        unzip = extract(str(path))
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                        instanceName="alone")
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        x = fmu.getReal([vr["x"]])[0]
+        fmu.terminate()
+        fmu.freeInstance()
+        shutil.rmtree(unzip, ignore_errors=True)
+        assert abs(x) < 1e-12, f"{kind}: stand-alone controller sees x = {x} m at theta0"
+
+
+@pytest.mark.skipif(shutil.which("make") is None or shutil.which("cc") is None, reason="needs make and cc")
+@pytest.mark.parametrize("kind", ["rns", "os"])
+def test_export_c_example_shows_the_law_working(kind, tmp_path, capsys):
+    """`rnsfmu export-c`'s example evaluates the law where it has work to do: torques of N.m, not round-off."""
+    import subprocess
+    assert cli.main(["export-c", kind, str(tmp_path)]) == 0
+    assert "f_meas = 8 N" in (tmp_path / "main.c").read_text()
+    subprocess.run(["make"], cwd=tmp_path, check=True, capture_output=True)
+    out = subprocess.run([str(tmp_path / "example")], check=True, capture_output=True, text=True).stdout
+    tau = np.array([float(line.split("=")[1]) for line in out.strip().splitlines()])
+    assert tau.shape == (3,) and np.max(np.abs(tau)) > 1.0, out
