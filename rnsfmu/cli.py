@@ -395,7 +395,7 @@ def cmd_report(args) -> int:
             plot = {"planar": plot_all, "spatial": plot_spatial, "m0": plot_m0}[family]
             paths += plot(runs, out)
     if paths:
-        print(f"plots: {', '.join(str(p) for p in paths)}")
+        print("plots:\n" + "\n".join(f"  {p}" for p in paths))
     return 1 if failed else 0
 
 
@@ -535,6 +535,9 @@ def _planar_settable(s) -> list[Settable]:
         short = prm.name[len("traj."):]
         rows.append(Settable("trajectory", prm.name, _text(w[prm.name]), prm.unit, prm.description,
                              aliases=(short,) if short in TRAJECTORY_KEYS else ()))
+    for prm, v in zip(plant.arm.layout.parameters, s.p):
+        rows.append(Settable("model", f"model.{prm.name}", _text(v), prm.unit,
+                             f"the controller's model of the arm (the plant keeps the true one): {prm.description}"))
     return rows
 
 

@@ -135,6 +135,10 @@ def simulate(scenario: Scenario, delay: bool | None = None, progress: bool = Tru
     Raises ``UnstableRun`` (with the partial table) when the run diverges.
     """
     s = scenario
+    if s.model is not None:
+        from .scenarios import ScenarioError
+        raise ScenarioError(f"scenario {s.name!r}: the reference simulation runs the controller on the plant's own "
+                            f"arm model; a model.NAME override (model error) needs --engine fmpy")
     delay = s.delay if delay is None else bool(delay)
     plant = plant_system(s.arm)
     n = plant.n

@@ -27,7 +27,9 @@ the settings (``SETTINGS``), a plant parameter (``base.mass``, ``surface.stiffne
 controller parameter (``kp``, ``k_null``, ``fb_mode`` ...), a trajectory entry
 (``waypoints_deg``, ``durations``, ``f_peak`` ... or ``traj.waypoint1`` ... in SI). Names in
 both the plant and the controller (``surface.radius`` ...) set the plant's (the controller
-follows); prefix ``controller.`` or ``plant.`` to address one side only.
+follows); prefix ``controller.`` or ``plant.`` to address one side only. ``model.NAME`` (NAME an arm parameter,
+``link2.mass``, ``base.mass`` ...) sets the controller's own model of the arm only (a ``[scenarios.NAME.model]``
+table in the file): the plant keeps the true value, the controller's FMU gets the other (model error).
 """
 from __future__ import annotations
 
@@ -275,12 +277,13 @@ def _valid_names_message(kind: str, plant: PlantSystem, n_waypoints: int) -> str
     ctrl = [p.name for p in controller_parameters(kind)]
     traj = [p.name for p in trajectory_parameters(n_waypoints)]
     return (f"settings: {', '.join(SETTINGS)}; trajectory: {', '.join(TRAJECTORY_KEYS)}, {', '.join(traj)}; "
-            f"{kind} controller: {', '.join(ctrl)}; plant: {', '.join(plant.names)}")
+            f"{kind} controller: {', '.join(ctrl)}; plant: {', '.join(plant.names)}; "
+            f"model.NAME for: {', '.join(plant.names[:plant.arm.np])}")
 
 
 def _apply_overrides(raw: dict, overrides: dict) -> dict:
     raw = copy.deepcopy(raw)
-    for sub in ("controller_parameters", "trajectory", "plant"):
+    for sub in ("controller_parameters", "trajectory", "plant", "model"):
         raw.setdefault(sub, {})
     items = {k.replace("__", "."): v for k, v in overrides.items()}
     if "controller" in items:                       # the kind decides which names are valid
@@ -295,6 +298,8 @@ def _apply_overrides(raw: dict, overrides: dict) -> dict:
     for key, value in items.items():
         if key in SETTINGS:
             raw[key] = value
+        elif key.startswith("model.") and key[len("model."):] in plant.names[:plant.arm.np]:
+            raw["model"][key[len("model."):]] = value
         elif key.startswith("controller.") and key[len("controller."):] in ctrl_names:
             raw["controller_parameters"][key[len("controller."):]] = value
         elif key.startswith("plant.") and key[len("plant."):] in plant.names:
@@ -354,10 +359,10 @@ def load_scenario(name: str, scenarios_file=None, **overrides) -> Scenario:
         from .spatial_scenarios import resolve_spatial
         return resolve_spatial(name, _merge(data.get("spatial_defaults", {}), data["scenarios"][name]), overrides)
     raw = _merge(data["defaults"], data["scenarios"][name])
-    unknown = set(raw) - set(SETTINGS) - {"controller_parameters", "trajectory", "plant"}
+    unknown = set(raw) - set(SETTINGS) - {"controller_parameters", "trajectory", "plant", "model"}
     if unknown:
         raise ScenarioError(f"scenario {name!r}: unknown entries {sorted(unknown)}; valid: "
-                            f"{', '.join(SETTINGS)}, controller_parameters, trajectory, plant")
+                            f"{', '.join(SETTINGS)}, controller_parameters, trajectory, plant, model")
     raw = _apply_overrides(raw, overrides)
     return _resolve(name, raw)
 
@@ -415,6 +420,15 @@ def _resolve(name: str, raw: dict) -> Scenario:
     if cz not in pvals:
         q[pnames.index(cz)] = centre[1]
     centre = np.array([q[pnames.index(cx)], q[pnames.index(cz)]])
+
+    # --- the controller's own model of the arm (default: the plant's, the true one)
+    model = np.array(p_arm, dtype=float)
+    for key, value in raw.get("model", {}).items():
+        if key not in pnames[:arm.np]:
+            raise ScenarioError(f"scenario {name!r}: unknown model parameter {key!r}; valid: "
+                                f"{', '.join(pnames[:arm.np])}")
+        model[pnames.index(key)] = _float(value, f"model parameter {key}")
+    _check(plant.params[:arm.np], model, name, "model")
 
     # --- controller parameters
     cparams = controller_parameters(kind)
@@ -483,12 +497,15 @@ def _resolve(name: str, raw: dict) -> Scenario:
 
     settings = {k: raw[k] for k in SETTINGS if k in raw}
     settings.update({k: copy.deepcopy(raw[k]) for k in ("controller_parameters", "trajectory", "plant")})
+    if raw.get("model"):
+        settings["model"] = copy.deepcopy(raw["model"])
     return Scenario(
         name=name, description=str(raw.get("description", "")), arm=arm_name, controller=kind,
         delay=_bool(raw.get("delay", False), "delay"), stop_time=stop_time, sampling_period=ts, substep=h,
         n_samples=n_samples, n_substeps=n_sub, theta0=_ro(theta0), theta_dot0=_ro(theta_dot0),
         plant_names=tuple(pnames), q=_ro(q), arm_np=arm.np, controller_names=tuple(cnames), c=_ro(c),
-        n_waypoints=n_wp, trajectory_names=tuple(tnames), w=_ro(w), settings=MappingProxyType(settings))
+        n_waypoints=n_wp, trajectory_names=tuple(tnames), w=_ro(w), settings=MappingProxyType(settings),
+        model=None if np.array_equal(model, p_arm) else _ro(model))
 
 
 def parse_assignment(text: str) -> tuple[str, object]:

@@ -187,8 +187,11 @@ def _feedthrough(md) -> bool:
     return False
 
 
-def load(path, extract_dir) -> SystemInfo:
-    """Check the archive ``path`` (see the module docstring) and extract its FMUs into ``extract_dir``."""
+def load(path, extract_dir, extra=None) -> SystemInfo:
+    """Check the archive ``path`` (see the module docstring) and extract its FMUs into ``extract_dir``.
+
+    ``extra``: {component: [(label, .ssv bytes), ...]}, parameter sets applied after the archive's own bindings
+    (a later value of a parameter wins, as with several ParameterBindings), checked the same way."""
     from fmpy import read_model_description
     from fmpy.ssp.ssd import read_ssd
     path = Path(path)
@@ -265,9 +268,12 @@ def load(path, extract_dir) -> SystemInfo:
                     raise SSPError(f"{loc}: unit {unit!r} is not defined in ssd:Units")
                 if typ == "Real" and not _units_equal(unit, v.unit, units):
                     raise SSPError(f"{loc}: unit {unit!r} but the FMU's variable has unit {v.unit!r}")
-            for pb in comp.parameterBindings:
-                for (pname, typ, value, unit, line) in ssvs[pb.source]:
-                    origin = f"{path.name}/{pb.source}: <Parameter name={pname!r}> (line {line})"
+            bound = [(f"{path.name}/{pb.source}", ssvs[pb.source]) for pb in comp.parameterBindings]
+            for label_, data_ in (extra or {}).get(comp.name, []):     # after the archive's: they win
+                bound.append((label_, _parameter_set(data_, label_)))
+            for src_label, pset in bound:
+                for (pname, typ, value, unit, line) in pset:
+                    origin = f"{src_label}: <Parameter name={pname!r}> (line {line})"
                     v = variables.get(pname)
                     if v is None:
                         raise SSPError(f"{origin}: component {comp.name!r} ({comp.source}) has no variable {pname!r}")
@@ -281,6 +287,10 @@ def load(path, extract_dir) -> SystemInfo:
                     _check_range(v, value, f"{origin}: {comp.name}.{pname}")
                     info.parameters.append(Binding(pname, typ, value, unit, origin))
             comps.append(info)
+    unknown = set(extra or {}) - {c.name for c in comps}
+    if unknown:
+        raise SSPError(f"{path.name}: parameter sets for no component: {sorted(unknown)}; components: "
+                       f"{', '.join(c.name for c in comps)}")
     by_name = {c.name: c for c in comps}
     declared = set(ctypes_)
     conns = []
@@ -456,9 +466,12 @@ def _ptr(arr: np.ndarray, offset: int = 0):
     return ctypes.cast(arr.ctypes.data + 8 * offset, ctypes.POINTER(ctypes.c_double))
 
 
-def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None, label=None) -> RawResult:
+def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None, label=None,
+             parameter_sets=None) -> RawResult:
     """Run the archive ``path``; see the module docstring. Returns every signal by 'component.variable'.
 
+    ``parameter_sets``: {component: .ssv bytes or file, or a list of them} applied after the archive's own
+    (``load``'s ``extra``): the same .ssp run with other parameter values, nothing repacked.
     ``progress``: None, or a factory ``(total, label) -> context manager with update(done)`` (the study layer
     passes its progress bar); ``label`` defaults to the system's name."""
     from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
@@ -469,7 +482,7 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
     tmp = Path(tempfile.mkdtemp(prefix="rnsfmu-ssp-"))
     slaves: list[_Slave] = []
     try:
-        info = load(path, tmp)
+        info = load(path, tmp, _extra_sets(parameter_sets))
         h, t_end, N = check_timing(info, step, stop)
         t0 = info.start_time
         log = _Log()
@@ -584,6 +597,25 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
             except Exception:  # noqa: BLE001
                 pass
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _extra_sets(parameter_sets) -> dict:
+    """{component: [(label, bytes)]} of ``simulate``'s ``parameter_sets`` (bytes, a path, or a list of them)."""
+    out = {}
+    for comp, sets in (parameter_sets or {}).items():
+        items = sets if isinstance(sets, (list, tuple)) else [sets]
+        out[comp] = []
+        for i, item in enumerate(items):
+            if isinstance(item, (bytes, bytearray)):
+                label, data = f"parameter set {i + 1} of {comp}", bytes(item)
+            else:
+                try:
+                    label, data = str(item), Path(item).read_bytes()
+                except OSError as exc:
+                    raise SSPError(f"{item}: cannot read the parameter set of {comp}: {exc}") from None
+            archive.no_doctype(data, label)
+            out[comp].append((label, data))
+    return out
 
 
 def _models(info: SystemInfo) -> dict:

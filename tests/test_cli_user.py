@@ -191,7 +191,7 @@ def test_params_lists_exactly_what_set_accepts(name, capsys):
     for row in [r for r in rows if r.group in ("run settings", "trajectory", "path")][:12]:   # a few one by one
         if row.cli:
             _same(load_scenario(name, **dict([parse_assignment(f"{row.name}={_value_text(row)}")])), base)
-    for bad in ("nonsense", "model.base.mass" if base.family == "planar" else "model.kp", "traj.nonsense"):
+    for bad in ("nonsense", "model.kp", "traj.nonsense"):
         assert bad not in listed
         with pytest.raises(ScenarioError, match="unknown parameter"):
             load_scenario(name, **{bad: 1.0})
@@ -199,8 +199,8 @@ def test_params_lists_exactly_what_set_accepts(name, capsys):
     out = capsys.readouterr().out
     for row in rows:
         assert f"  {row.name}" in out
-    groups = {"arm", "surface/plant", "controller", "run settings"} | (
-        {"path", "model"} if base.family == "spatial" else {"trajectory"})
+    groups = {"arm", "surface/plant", "controller", "run settings", "model"} | (
+        {"path"} if base.family == "spatial" else {"trajectory"})
     assert all(f"\n{g}:" in out for g in groups)
 
 
