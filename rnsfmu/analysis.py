@@ -769,7 +769,7 @@ def analyze(scenario_name: str, out_dir=None, delay: bool | None = None, damping
         result["plots"] = [str(plot_poles(poles, sc, out / f"{sc.name}_poles.png")),
                            str(plot_stability(result, out / f"{sc.name}_stability.png"))]
         if not quiet:
-            print(f"plots: {', '.join(result['plots'])}")
+            print("plots:\n" + "\n".join(f"  {p}" for p in result["plots"]))
     return result
 
 
@@ -778,28 +778,36 @@ def _c(z) -> str:
     return f"{z.real:.6f}{z.imag:+.6f}j"
 
 
-def format_analysis(res: dict) -> str:
+def format_analysis(res: dict, width: int = 100) -> str:
+    """The analysis as text of at most ``width`` columns (long lists wrapped, indented)."""
+    import textwrap
     lines = [f"linear analysis of {res['scenario']} ({res['controller'].upper()}-C, T = {res['period'] * 1e3:g} ms, "
              f"{'one-sample delay' if res['delay'] else 'no delay'})", ""]
-    hdr = f"{'':10s} {'t [s]':>6s}  {'tangent lambda':>22s} {'wn':>7s} {'zeta':>6s}  {'normal lambda':>22s} " \
-          f"{'wn':>7s} {'zeta':>6s}  {'self-motion |lambda|':>24s}"
-    lines.append(hdr)
+    lines.append(f"{'modes':10s} {'t [s]':>6s}  {'tangent lambda':>20s} {'wn':>7s} {'zeta':>6s}  "
+                 f"{'normal lambda':>20s} {'wn':>7s} {'zeta':>6s}")
+    lines.append(f"{'':10s} {'':6s}  {'':20s} {'rad/s':>7s} {'':6s}  {'':20s} {'rad/s':>7s}")
+    nulls = []
     for key in ("start", "half", "end"):
         m = res["modes"][key]
         if "error" in m:
             lines.append(f"{key:10s} {m['t']:6.3f}  gap: {m['error']}")
             continue
         tg, nm, nl = m["tangent"], m["normal"], m["null"]
+
         def part(d):
-            return f"{_c(d['eigenvalue']):>22s} {d['omega_n']:7.3f} {d['zeta']:6.4f}" if d else f"{'-':>22s} {'':7s} {'':6s}"
-        nulls = ", ".join(f"{v:.9f}" for v in nl["moduli"])
-        lines.append(f"{key:10s} {m['t']:6.3f}  {part(tg)}  {part(nm)}  {nulls:>24s}")
+            return f"{_c(d['eigenvalue']):>20s} {d['omega_n']:7.3f} {d['zeta']:6.4f}" if d else \
+                f"{'-':>20s} {'':7s} {'':6s}"
+        nulls.append(f"{key:8s} " + ", ".join(f"{v:.9f}" for v in nl["moduli"]))
+        lines.append(f"{key:10s} {m['t']:6.3f}  {part(tg)}  {part(nm)}")
     e = res["expected_rest"]
-    lines.append(f"{'predicted':10s} {'rest':>6s}  {_c(e['tangent'][np.argmax(e['tangent'].imag)]):>22s} "
-                 f"(continuous {e['tangent_continuous'][0]:.3f} rad/s, {e['tangent_continuous'][1]:.3f})  "
-                 f"{_c(e['normal'][np.argmax(e['normal'].imag)])} (continuous {e['normal_continuous'][0]:.2f} rad/s, "
-                 f"{e['normal_continuous'][1]:.3f}; m = u'JM^-1J'u = {e['normal_mobility']:.5f} 1/kg)  "
-                 f"self-motion {e['null'][0]:.6f}, {e['null'][1]:.6f} (exp(-K T) = {e['null_exp']:.6f})")
+    lines += ["self-motion |lambda|:"] + [f"  {v}" for v in nulls] + [
+              "predicted at the rest state:",
+              f"  tangent {_c(e['tangent'][np.argmax(e['tangent'].imag)])} (continuous: wn "
+              f"{e['tangent_continuous'][0]:.3f} rad/s, zeta {e['tangent_continuous'][1]:.3f})",
+              f"  normal {_c(e['normal'][np.argmax(e['normal'].imag)])} (continuous: wn "
+              f"{e['normal_continuous'][0]:.2f} rad/s, zeta {e['normal_continuous'][1]:.3f}; mobility "
+              f"u'JM^-1J'u = {e['normal_mobility']:.5f} 1/kg)",
+              f"  self-motion {e['null'][0]:.6f}, {e['null'][1]:.6f} (exp(-K T) = {e['null_exp']:.6f})"]
     ex, tr = res["null_excursion"], res["null_transfer"]
     lines += ["", "self-motion along the path:",
               f"  per-sample |lambda| - 1: max {ex['max_modulus_minus_1']:+.3e} (t = {ex['t_max']:.3f} s), "
@@ -816,12 +824,20 @@ def format_analysis(res: dict) -> str:
     for d, lim in res["limits"].items():
         lines.append(f"  {'delay' if d else 'no delay':12s} {lim['stiffness'].text():>28s} {lim['period'].text():>28s}")
     if res["maps"]:
-        lines.append("  K_max [N/m] vs T [ms]: " + "; ".join(
-            f"{'delay' if d else 'no delay'}: " + ", ".join(f"{L.fixed['period'] * 1e3:g}: {L.text().split(' (')[0]}"
-                                                         for L in ls) for d, ls in res["maps"].items()))
+        lines.append("  K_max [N/m] vs T [ms]:")
+        for d, ls in res["maps"].items():
+            lines.append(f"    {'delay' if d else 'no delay'}: " + ", ".join(
+                f"{L.fixed['period'] * 1e3:g}: {L.text().split(' (')[0]}" for L in ls))
     if res["gaps"]:
         lines.append(f"  gaps (singular samples): {len(res['gaps'])}, first at t = {res['gaps'][0][0] * res['period']:.4f} s")
-    return "\n".join(lines)
+    out = []
+    for line in lines:
+        if len(line) <= width:
+            out.append(line)
+            continue
+        indent = " " * (len(line) - len(line.lstrip()) + 4)
+        out += textwrap.wrap(line, width, subsequent_indent=indent, break_on_hyphens=False)
+    return "\n".join(out)
 
 
 def plot_poles(poles: dict, scenario: Scenario, path):
@@ -833,18 +849,24 @@ def plot_poles(poles: dict, scenario: Scenario, path):
     th = np.linspace(0, 2 * np.pi, 400)
     for a in (ax, az):
         a.plot(np.cos(th), np.sin(th), "k-", lw=0.8)
+    names = {"tangent": "tangent: motion along the arc", "normal": "normal: the force loop",
+             "null": "null: self-motion", "held": "held: the torque held over a sample (delay)"}
     P, L = poles["poles"].ravel(), poles["labels"].ravel()
     for label, col in colours.items():
         sel = (L == label) & np.isfinite(P)
-        for a in (ax, az):
-            a.plot(P[sel].real, P[sel].imag, ".", ms=2, color=col, label=label)
+        if not np.any(sel):           # no pole of this class (e.g. no held torque without the delay): no entry
+            continue
+        for a, lab in ((ax, names[label]), (az, None)):
+            a.plot(P[sel].real, P[sel].imag, ".", ms=2, color=col, label=lab)
         for a, p0 in ((ax, poles["poles"][0]), (az, poles["poles"][0])):
             s0 = (poles["labels"][0] == label)
             a.plot(p0[s0].real, p0[s0].imag, "x", color=col, ms=8)
     ax.set_aspect("equal")
     ax.set_xlim(-1.1, 1.1), ax.set_ylim(-1.1, 1.1)
-    ax.set_title(f"{scenario.name}: poles along the path (x: t = 0)")
-    ax.legend(loc="lower left", markerscale=4)
+    ax.set_title(f"{scenario.name}: closed-loop poles z of one sample period T = "
+                 f"{scenario.sampling_period * 1e3:g} ms\nat the states along the path (x: at t = 0); "
+                 "stable inside the unit circle", fontsize=9)
+    ax.legend(loc="lower left", markerscale=4, fontsize=8)
     az.set_xlim(0.97, 1.005), az.set_ylim(-0.02, 0.02)
     az.set_title("zoom at z = 1 (tangent and self-motion)")
     for a in (ax, az):
@@ -881,7 +903,11 @@ def plot_stability(res: dict, path):
     ax.loglog([res["period"] * 1e3], [K0], "k*", ms=12, label="scenario")
     ax.set_xlim(PERIOD_RANGE[0] * 1e3, PERIOD_RANGE[1] * 1e3), ax.set_ylim(*STIFFNESS_RANGE)
     ax.set_xlabel("sampling period T [ms]"), ax.set_ylabel("contact stiffness K [N/m]")
-    ax.set_title(f"{res['scenario']}: stable below the curves (rest state, D {res['damping']})")
+    ax.set_title(f"{res['scenario']}: largest stable contact stiffness K vs sampling period T\n"
+                 f"(linearised at the rest state; contact damping "
+                 f"{'D held at the scenario value' if res['damping'] == 'fixed' else 'D scaled with sqrt(K)'})"
+                 ": stable below a curve",
+                 fontsize=9)
     ax.grid(which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

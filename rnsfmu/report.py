@@ -26,26 +26,51 @@ PAPER["study1-rns-90"] = PAPER["study1-rns"]
 PAPER["study1-rns21-90"] = PAPER["study1-rns21"]
 PAPER_NOTES = {"study1-rns21": "~", "study1-rns21-90": "~"}   # "of the order of 1e-4"
 
-# (header, metric key or ("paper", key), format, unit)
-COLUMNS = [
-    ("peak|qd|", "peak_qd_norm", "{:.4g}", "rad/s"),
-    ("paper", ("paper", "peak_qd_norm"), "{:.4g}", "rad/s"),
-    ("t_peak", "peak_qd_time", "{:.3f}", "s"),
-    ("resid|qd|", "residual_qd_norm", "{:.4g}", "rad/s"),
-    ("paper", ("paper", "residual_qd_norm"), "{:.5g}", "rad/s"),
-    ("|qd|(T/2)", "half_cycle_qd_norm", "{:.3g}", "rad/s"),
-    ("KE(T/2)", "kinetic_energy_half_cycle", "{:.3g}", "J"),
-    ("maxKE", "max_kinetic_energy", "{:.3g}", "J"),
-    ("cond(JM-1JT)", "max_cond_mobility", "{:.3g}", ""),
-    ("cond(MAlMAlT)", "max_cond_coupling", "{:.3g}", ""),
-    ("max|tau|", "max_abs_tau", "{:.3g}", "N.m"),
-    ("max|dx|", "max_tangential_error", "{:.2e}", "m"),
-    ("max|df|", "max_force_error", "{:.2e}", "N"),
-    ("|df|>1s", "max_force_error_after_1s", "{:.2e}", "N"),
-    ("ns decay", "nullspace_decay_rate", "{:.4f}", "1/s"),
-    ("ns(0)", "nullspace_qd_0", "{:.3g}", "rad/s"),
-    ("ns(end)", "nullspace_qd_end", "{:.3g}", "rad/s"),
-    ("max|dp|", "max_ee_error", "{:.2e}", "m"),
+WIDTH = 100                           # characters a printed table may take
+
+
+def _paper(key):
+    def get(run):
+        v = PAPER.get(run.scenario.name, {}).get(key)
+        return None if v is None else PAPER_NOTES.get(run.scenario.name, "") + f"{v:.4g}"
+    return get
+
+
+def _metric(key):
+    return lambda run: run.metrics.get(key)
+
+
+def _seconds(run):
+    return run.seconds if math.isfinite(run.seconds) else None
+
+
+# (title, [(header, unit, getter(run) -> value or None, format)]): each group one table of at most WIDTH columns
+GROUPS = [
+    ("joint space (study 1): |qd| beside the paper's figures, at the half cycle T/2", [
+        ("peak|qd|", "rad/s", _metric("peak_qd_norm"), "{:.4g}"),
+        ("paper", "rad/s", _paper("peak_qd_norm"), "{}"),
+        ("t_peak", "s", _metric("peak_qd_time"), "{:.3f}"),
+        ("resid|qd|", "rad/s", _metric("residual_qd_norm"), "{:.4g}"),
+        ("paper", "rad/s", _paper("residual_qd_norm"), "{}"),
+        ("|qd|(T/2)", "rad/s", _metric("half_cycle_qd_norm"), "{:.3g}"),
+        ("KE(T/2)", "J", _metric("kinetic_energy_half_cycle"), "{:.3g}"),
+        ("maxKE", "J", _metric("max_kinetic_energy"), "{:.3g}"),
+    ]),
+    ("conditioning, effort and tracking", [
+        ("cond(JM-1JT)", "", _metric("max_cond_mobility"), "{:.3g}"),
+        ("cond(MAlMAlT)", "", _metric("max_cond_coupling"), "{:.3g}"),
+        ("max|tau|", "N.m", _metric("max_abs_tau"), "{:.3g}"),
+        ("max|dx|", "m", _metric("max_tangential_error"), "{:.2e}"),
+        ("max|df|", "N", _metric("max_force_error"), "{:.2e}"),
+        ("|df|>1s", "N", _metric("max_force_error_after_1s"), "{:.2e}"),
+        ("run s", "s", _seconds, "{:.1f}"),
+    ]),
+    ("null space (study 2): decay under the null-space damping K = k_null I", [
+        ("ns decay", "1/s", _metric("nullspace_decay_rate"), "{:.4f}"),
+        ("ns(0)", "rad/s", _metric("nullspace_qd_0"), "{:.3g}"),
+        ("ns(end)", "rad/s", _metric("nullspace_qd_end"), "{:.3g}"),
+        ("max|dp|", "m", _metric("max_ee_error"), "{:.2e}"),
+    ]),
 ]
 
 
@@ -59,37 +84,64 @@ class Run:
 
 
 def format_table(runs: dict[str, Run], engine: str = "reference") -> str:
-    head = ["scenario"] + [c[0] for c in COLUMNS] + ["run s"]
-    units = [""] + [c[3] for c in COLUMNS] + ["s"]
-    rows = []
-    for name, run in runs.items():
-        row = [name]
-        for _, key, fmt, _ in COLUMNS:
-            if isinstance(key, tuple):
-                v = PAPER.get(name, {}).get(key[1])
-                row.append("" if v is None else PAPER_NOTES.get(name, "") + fmt.format(v))
-            else:
-                v = run.metrics.get(key)
-                row.append("" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
-        row.append(f"{run.seconds:.1f}" if math.isfinite(run.seconds) else "")
-        if run.error:
-            row[1] = "FAILED"
-        rows.append(row)
-    widths = [max(len(str(r[i])) for r in [head, units] + rows) for i in range(len(head))]
-
-    def line(r):
-        return "  ".join(str(v).rjust(w) if i else str(v).ljust(w) for i, (v, w) in enumerate(zip(r, widths)))
-
-    out = [f"engine: {engine}", line(head), line(units), line(["-" * w for w in widths])]
-    out += [line(r) for r in rows]
+    """The planar figures of every run, as tables of at most ``WIDTH`` characters."""
+    out = [f"engine: {engine}", ""] + _tables(runs, GROUPS)
     notes = [f"  {name}: {run.error}" for name, run in runs.items() if run.error]
     if notes:
         out += ["failed runs:"] + notes
-    out += ["paper: Sec. 5.3.1 (+-45 deg arc, centre and timing not given; shown beside both amplitudes; "
-            "'~' = 'of the order of'); blank: the paper gives no figure.",
-            "ns decay: fitted rate of RNS-C's |(I - M_Al^+ M_Al) qd| / OS-C's |(I - J_M# J) qd|_M (K = 1/s expected); "
-            "ns(0), ns(end): Euclidean null-space norms."]
+    out += ["paper: Sec. 5.3.1 (+-45 deg arc, centre and timing not given; shown beside both amplitudes;",
+            "  '~' = 'of the order of'); blank: the paper gives no figure.",
+            "ns decay: fitted rate of RNS-C's |(I - M_Al^+ M_Al) qd| / OS-C's |(I - J_M# J) qd|_M",
+            "  (K = 1/s expected); ns(0), ns(end): Euclidean null-space norms."]
     return "\n".join(out)
+
+
+def _fmt(fmt, v) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    return fmt.format(v)
+
+
+def _render(title: str, rows: list[list[str]], head: list[str], units: list[str]) -> list[str]:
+    widths = [max(len(r[i]) for r in [head, units] + rows) for i in range(len(head))]
+
+    def line(r):
+        return "  ".join(v.rjust(w) if i else v.ljust(w) for i, (v, w) in enumerate(zip(r, widths)))
+    return [title, line(head), line(units), line(["-" * w for w in widths])] + [line(r) for r in rows]
+
+
+def _tables(runs: dict[str, Run], groups, width: int = WIDTH) -> list[str]:
+    names = list(runs)
+    name_w = max([len("scenario")] + [len(n) for n in names])
+    out = []
+    for title, cols in groups:
+        cells = []
+        for head, unit, get, fmt in cols:
+            vals = []
+            for n in names:
+                r = runs[n]
+                vals.append("FAILED" if r.error and not r.metrics else _fmt(fmt, get(r)))
+            if any(vals):                                 # a figure no run has (a short run) is left out
+                cells.append((head, unit, vals, max(len(head), len(unit), *(len(v) for v in vals))))
+        if not cells:
+            continue
+        chunks, cur, used = [], [], name_w
+        for c in cells:                                   # greedy: as many columns as fit the width
+            if cur and used + 2 + c[3] > width:
+                chunks.append(cur)
+                cur, used = [], name_w
+            cur.append(c)
+            used += 2 + c[3]
+        if cur:
+            chunks.append(cur)
+        for i, chunk in enumerate(chunks):
+            head = ["scenario"] + [c[0] for c in chunk]
+            units = [""] + [c[1] for c in chunk]
+            rows = [[n] + [c[2][j] for c in chunk] for j, n in enumerate(names)]
+            rows = [r for r in rows if any(r[1:])]         # a run without any figure of this group is left out
+            t = title if len(chunks) == 1 else f"{title} ({i + 1}/{len(chunks)})"
+            out += _render(t if len(t) <= width else t[:width - 3] + "...", rows, head, units) + [""]
+    return out
 
 
 # ------------------------------------------------------------------ plots
@@ -113,19 +165,24 @@ def plot_study1(runs: dict[str, Run], names: list[str], out_dir: Path, suffix: s
     if not names:
         return []
     paths = []
-    # Fig. 4: EE position and force
-    fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    # Fig. 4: EE position and force (the laws' curves overlay), then their errors on a log scale (they differ)
+    fig, ax = plt.subplots(5, 1, figsize=(7, 11), sharex=True)
     for n in names:
         t = runs[n].table
         ax[0].plot(t["t"], t["ee_x"], label=_label(n))
         ax[1].plot(t["t"], t["ee_z"], label=_label(n))
         ax[2].plot(t["t"], t["f_normal"], label=_label(n))
+        ax[3].semilogy(t["t"], np.maximum(np.abs(t["x_des"] - t["x"]), 1e-12), label=_label(n))
+        ax[4].semilogy(t["t"], np.maximum(np.abs(t["f_des"] - t["f_normal"]), 1e-12), label=_label(n))
     ax[2].plot(t["t"], t["f_des"], "k:", label="f_des")
-    for a, yl in zip(ax, ["EE x [m]", "EE z [m]", "normal force [N]"]):
-        a.set_ylabel(yl), a.grid(True), a.legend(fontsize=8)
+    for a, yl in zip(ax, ["EE x [m]", "EE z [m]", "normal force [N]", "|x_des - x| along the arc [m]",
+                          "|f_des - f| [N]"]):
+        a.set_ylabel(yl, fontsize=8), a.grid(True, which="both", alpha=0.4), a.legend(fontsize=7)
     ax[-1].set_xlabel("t [s]")
-    fig.suptitle(f"Study 1{suffix}: end-effector position and force (cf. Fig. 4)")
+    fig.suptitle(f"Study 1{suffix}: end-effector position, force and their errors (cf. Fig. 4)")
     paths.append(_save(fig, out_dir / f"fig4_study1{suffix}_ee.png"))
+    paths.append(plot_path(runs, names, out_dir / f"fig4_study1{suffix}_path.png",
+                           f"Study 1{suffix}: the arm along the arc, one law per panel"))
     # Fig. 5: joint velocities and torques
     fig, ax = plt.subplots(2, len(names), figsize=(4 * len(names), 6), sharex=True, squeeze=False)
     for j, n in enumerate(names):
@@ -154,6 +211,51 @@ def plot_study1(runs: dict[str, Run], names: list[str], out_dir: Path, suffix: s
     fig.suptitle(f"Study 1{suffix}: condition numbers and kinetic energy (cf. Fig. 6)")
     paths.append(_save(fig, out_dir / f"fig6_study1{suffix}_criteria.png"))
     return paths
+
+
+def _arm_points(scenario: Scenario):
+    """theta -> the arm's points in its plane (base, joints, EE): a 2 x (n + 2) array, from the plant model."""
+    import casadi as ca
+    from .scenarios import plant_system
+    plant = plant_system(scenario.arm)
+    q = ca.SX.sym("q", plant.n)
+    kin = plant.arm.kinematics(q, scenario.q[:scenario.arm_np])
+    pts = ca.horzcat(ca.DM.zeros(3), *kin.p, kin.p_ee)[plant.plane, :]
+    f = ca.Function("arm_points", [q], [pts])
+    return lambda theta: np.array(f(theta))
+
+
+def plot_path(runs: dict[str, Run], names: list[str], path: Path, title: str, snapshots: int = 7) -> Path:
+    """The EE path over the surface with arm snapshots (darker = later), one panel per run."""
+    plt = _plt()
+    fig, ax = plt.subplots(1, len(names), figsize=(4.2 * len(names), 5.2), squeeze=False)
+    for j, n in enumerate(names):
+        run, a = runs[n], ax[0, j]
+        t, s = run.table, run.scenario
+        v = dict(zip(s.plant_names, s.q))
+        ax_names = [k for k in s.plant_names if k.startswith("surface.centre_")]
+        cx, cz, r = v[ax_names[0]], v[ax_names[1]], v["surface.radius"]
+        phi = np.linspace(-np.pi, np.pi, 721)
+        a.plot(cx + r * np.cos(phi), cz + r * np.sin(phi), color="0.6", lw=3, alpha=0.5, label="surface")
+        points = _arm_points(s)
+        n_joints = len(s.theta0)
+        idx = np.linspace(0, len(t["t"]) - 1, snapshots).astype(int)
+        seen = [np.array([t["ee_x"], t["ee_z"]])]
+        for i, k in enumerate(idx):
+            pts = points([t[f"theta[{m + 1}]"][k] for m in range(n_joints)])
+            seen.append(pts)
+            shade = 0.75 - 0.7 * i / max(snapshots - 1, 1)
+            a.plot(pts[0], pts[1], "-o", color=str(shade), ms=3, lw=1.5,
+                   label=f"arm at t = {t['t'][idx[0]]:.0f} .. {t['t'][idx[-1]]:.0f} s" if i == 0 else None)
+        a.plot(t["ee_x"], t["ee_z"], "r", lw=1.2, label="EE path")
+        a.set_title(_label(n), fontsize=10), a.set_aspect("equal"), a.grid(True, alpha=0.4)
+        a.set_xlabel("world x [m]")
+        every = np.hstack(seen)
+        lo, hi = every.min(axis=1) - 0.15, every.max(axis=1) + 0.15
+        a.set_xlim(lo[0], hi[0]), a.set_ylim(lo[1], hi[1])
+    ax[0, 0].set_ylabel("world z [m]"), ax[0, 0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(title)
+    return _save(fig, path)
 
 
 def plot_study2(runs: dict[str, Run], names: list[str], out_dir: Path) -> list[Path]:

@@ -21,9 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .report import Run, _plt, _save
+from .report import WIDTH, Run, _fmt, _metric, _plt, _save, _tables
 
-WIDTH = 100                           # characters a printed table may take
 M0_DEFAULT = (10.0, 100.0, 1.0e3, 1.0e4)
 M0_SCENARIO = "panda-rns21"
 
@@ -98,16 +97,6 @@ def spatial_scenario(name: str, overrides: dict | None = None, period: float | N
 
 # ------------------------------------------------------------------ tables
 
-def _fmt(fmt, v) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return ""
-    return fmt.format(v)
-
-
-def _metric(key):
-    return lambda run: run.metrics.get(key)
-
-
 def _circle(k):
     def get(run):
         d = circle_drifts(run)
@@ -153,47 +142,6 @@ GROUPS = [
         ("KE3", "J", _metric("kinetic_energy_3"), "{:.2g}"),
     ]),
 ]
-
-
-def _render(title: str, rows: list[list[str]], head: list[str], units: list[str]) -> list[str]:
-    widths = [max(len(r[i]) for r in [head, units] + rows) for i in range(len(head))]
-
-    def line(r):
-        return "  ".join(v.rjust(w) if i else v.ljust(w) for i, (v, w) in enumerate(zip(r, widths)))
-    return [title, line(head), line(units), line(["-" * w for w in widths])] + [line(r) for r in rows]
-
-
-def _tables(runs: dict[str, Run], groups, width: int = WIDTH) -> list[str]:
-    names = list(runs)
-    name_w = max([len("scenario")] + [len(n) for n in names])
-    out = []
-    for title, cols in groups:
-        cells = []
-        for head, unit, get, fmt in cols:
-            vals = []
-            for n in names:
-                r = runs[n]
-                vals.append("FAILED" if r.error and not r.metrics else _fmt(fmt, get(r)))
-            if any(vals):                                 # a figure no run has (a short run) is left out
-                cells.append((head, unit, vals, max(len(head), len(unit), *(len(v) for v in vals))))
-        if not cells:
-            continue
-        chunks, cur, used = [], [], name_w
-        for c in cells:                                   # greedy: as many columns as fit the width
-            if cur and used + 2 + c[3] > width:
-                chunks.append(cur)
-                cur, used = [], name_w
-            cur.append(c)
-            used += 2 + c[3]
-        if cur:
-            chunks.append(cur)
-        for i, chunk in enumerate(chunks):
-            head = ["scenario"] + [c[0] for c in chunk]
-            units = [""] + [c[1] for c in chunk]
-            rows = [[n] + [c[2][j] for c in chunk] for j, n in enumerate(names)]
-            t = title if len(chunks) == 1 else f"{title} ({i + 1}/{len(chunks)})"
-            out += _render(t if len(t) <= width else t[:width - 3] + "...", rows, head, units) + [""]
-    return out
 
 
 def format_spatial_table(runs: dict[str, Run], engine: str = "reference") -> str:

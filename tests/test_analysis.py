@@ -227,6 +227,7 @@ def test_analyze_short_run_and_cli_hook(tmp_path, capsys):
     res = an.analyze("study1-rns", tmp_path, maps=False, stop_time=0.5)
     out = capsys.readouterr().out
     assert "tangent lambda" in out and "K_max" in out
+    assert max(len(line) for line in out.splitlines()) <= 100, "the analysis text fits 100 columns"
     assert res["modes"]["start"]["tangent"]["omega_n"] == pytest.approx(10, rel=0.02)
     assert res["limits"][False]["stiffness"].status == "limit"
     for p in res["plots"]:
