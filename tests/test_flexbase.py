@@ -146,3 +146,149 @@ def test_heavy_base_tends_to_the_fixed_plant():
                         np.max(np.abs(ref_f1))))
     assert gaps[0] > 1e-6                  # the base does move at 1e4 kg
     assert gaps[1] < 1e-6 and gaps[1] < gaps[0] * 1e-3     # ~ 1/m_b (1e-3 at 1e4 kg, 1.6e-7 at 1e8 kg)
+
+
+# ---------------------------------------------------------------------------------------------- the laws
+
+def _flex_law(kind, plant):
+    from rnsfmu.controller.flex import FlexController
+    ctrl = FlexController(plant.arm, kind, surface=plant.surface_model())
+    return ctrl, ctrl.function()
+
+
+def _reference(ctrl, c, pos, vel, f_meas, refs):
+    """V_dot_ref and the reference contact force f_ref n_out of the task frame at the world EE (pos, vel)."""
+    import casadi as ca
+    from rnsfmu.controller.task import feedback, task_frame
+    cp = dict(zip(ctrl.names, c))
+    fr = task_frame(ca.DM(pos), ca.DM(vel), ca.DM([cp["surface.centre_x"], cp["surface.centre_z"]]),
+                    cp["surface.radius"], cp["surface.convex"], cp["surface.origin_angle"])
+    alpha, f_ref = feedback(fr["x"], fr["v"], f_meas, *refs, cp["kp"], cp["kd"], cp["kf"])
+    return np.array(fr["t"] * alpha + fr["t_dot_v"]).ravel(), np.array(f_ref * fr["n_out"]).ravel()
+
+
+def _closed_loop(kind, overrides, seed, n_states=6, gravity=0.0):
+    """(EE acceleration in the world frame, V_dot_ref, plant accelerations, state, ...) for random states, the
+    contact force on the EE set to the reference one (w = w_ref), F_B the plant's spring-damper force."""
+    plant = _plant(gravity)
+    f = plant.functions()
+    q = plant.vector()
+    ctrl, law = _flex_law(kind, plant)
+    c = ctrl.vector(**overrides)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n_states):
+        p_B, th, V_B, thd = _random_state(rng)
+        x = np.concatenate([p_B, th, V_B, thd])
+        o = f["outputs"].call({"x": x, "tau": np.zeros(3), "q": q})
+        F_S = np.array(o["spring_force"]).ravel()
+        refs = tuple(rng.uniform([-0.1, -0.3, -2.0, 0.0], [0.1, 0.3, 2.0, 15.0]))
+        f_meas = rng.uniform(0, 15)
+        res = law.call(dict(theta=th, theta_dot=thd, f_meas=f_meas, x_des=refs[0], v_des=refs[1], a_des=refs[2],
+                            f_des=refs[3], base_force=F_S, base_pos=p_B, base_vel=V_B, c=c, p=q[:plant.arm.np]))
+        tau = np.array(res["tau"]).ravel()
+        pos, vel = np.array(o["ee_pos"]).ravel(), np.array(o["ee_vel"]).ravel()
+        V_ref, F_E = _reference(ctrl, c, pos, vel, f_meas, refs)
+        a_B, thdd = (np.array(v).ravel() for v in f["accel"](x, tau, F_E, q))
+        xdot = np.concatenate([V_B, thd, a_B, thdd])
+        h = 1e-6
+
+        def ee_vel(xx):
+            return np.array(f["outputs"].call({"x": xx, "tau": tau, "q": q})["ee_vel"]).ravel()
+
+        V_A_dot = (ee_vel(x + h * xdot) - ee_vel(x - h * xdot)) / (2 * h)
+        out.append(dict(V_A_dot=V_A_dot, V_ref=V_ref, a_B=a_B, thdd=thdd, F_S=F_S, V_B=V_B, th=th, thd=thd, tau=tau,
+                        q=q, plant=plant, c=c, ctrl=ctrl))
+    return out
+
+
+@pytest.mark.parametrize("kind, overrides", [("rns", {}), ("rns", {"k_rl": 1.0}), ("rns", {"k_null": 1.0}),
+                                             ("rns", {"k_bd": 1.0}), ("os", {}), ("os", {"k_null": 1.0})])
+def test_closed_loop_world_ee_acceleration_is_the_reference(kind, overrides):
+    """With the measured F_B and V_B (floating-base model, m0 = m_b), V_A_dot = V_dot_ref in the world frame to
+    the finite difference's accuracy, whatever the null-space term."""
+    for r in _closed_loop(kind, overrides, seed=len(overrides) + (kind == "os")):
+        scale = np.max(np.abs(r["V_ref"]))
+        assert scale > 0.1
+        np.testing.assert_allclose(r["V_A_dot"], r["V_ref"], atol=1e-7 * scale + 1e-8)
+
+
+def test_closed_loop_with_gravity():
+    for r in _closed_loop("rns", {"k_bd": 1.0}, seed=5, n_states=3, gravity=9.81):
+        np.testing.assert_allclose(r["V_A_dot"], r["V_ref"], atol=1e-7 * np.max(np.abs(r["V_ref"])))
+
+
+def test_fixed_base_model_misses_the_reference():
+    """The deployed OS-C (base_model = 0, the fixed-base model) does not achieve V_dot_ref on the moving base:
+    the identity above is a property of the floating-base model, not of any law."""
+    gaps = [np.max(np.abs(r["V_A_dot"] - r["V_ref"])) / np.max(np.abs(r["V_ref"]))
+            for r in _closed_loop("os", {"base_model": 0.0}, seed=2, n_states=4)]
+    assert min(gaps) > 1e-3
+
+
+def test_base_damping_term_is_the_least_squares_null_space_acceleration():
+    """k_bd = 1: the arm's force on B, R = m_b V_B_dot - F_B, is the least-squares approach to -D_v V_B over the
+    null-space accelerations: R + D_v V_B is orthogonal to J p (p spanning the null space of M_Al), and the
+    term moves R towards the target."""
+    from rnsfmu.plant import PlanarRNSModel
+    D_v = 500.0
+    with_term = _closed_loop("rns", {"k_bd": 1.0, "base_damping_target": D_v}, seed=11, n_states=4)
+    without = _closed_loop("rns", {"base_damping_target": D_v}, seed=11, n_states=4)
+    for r, r0 in zip(with_term, without):
+        plant = r["plant"]
+        t = PlanarRNSModel(plant.arm).functions()["terms"](r["th"], r["thd"], np.zeros(2), r["q"][:plant.arm.np])
+        names = PlanarRNSModel(plant.arm).functions()["terms"].name_out()
+        t = dict(zip(names, t))
+        _, _, Vt = np.linalg.svd(np.array(t["M_Al"]))
+        Jp = np.array(t["J"]) @ Vt[-1]
+        R = M_B * r["a_B"] - r["F_S"]
+        R0 = M_B * r0["a_B"] - r0["F_S"]
+        target = -D_v * r["V_B"]
+        assert abs((R - target) @ Jp) < 1e-8 * np.linalg.norm(R) * np.linalg.norm(Jp) + 1e-9
+        assert np.linalg.norm(R - target) <= np.linalg.norm(R0 - target) + 1e-9
+        assert np.linalg.norm(R - R0) > 1e-3            # the term does act
+
+
+def test_fixed_base_model_option_is_the_planar_law():
+    """base_model = 0: the flexible-base law equals laws.py's Controller (its parameters), base inputs ignored."""
+    from rnsfmu.controller import Controller
+    plant = _plant()
+    rng = np.random.default_rng(4)
+    for kind in ("rns", "os"):
+        ctrl, law = _flex_law(kind, plant)
+        fixed = Controller(plant.arm, kind).function()
+        c = ctrl.vector(base_model=0.0)
+        n0 = len(ctrl.fixed_params)
+        th = np.deg2rad([-15.0, 60.0, 60.0]) + rng.uniform(-0.2, 0.2, 3)
+        args = dict(theta=th, theta_dot=rng.uniform(-1, 1, 3), f_meas=4.0, x_des=0.01, v_des=0.1, a_des=0.2,
+                    f_des=10.0, base_force=rng.uniform(-5, 5, 2), p=plant.vector()[:plant.arm.np])
+        a = law.call({**args, "base_pos": rng.uniform(-1, 1, 2), "base_vel": rng.uniform(-1, 1, 2), "c": c})
+        b = fixed.call({**args, "c": c[:n0]})
+        for k in b:
+            np.testing.assert_array_equal(np.array(a[k]), np.array(b[k]))
+
+
+@pytest.mark.parametrize("kind", ["rns", "os"])
+def test_floating_model_tends_to_the_fixed_law_for_a_heavy_base(kind):
+    """B at rest at p_B = 0: the floating-base RNS-C IS laws.py's RNS-C with the measured F_B (fb_mode 1) at any m0
+    (to rounding, which grows with m0); the floating-base OS-C tends to laws.py's OS-C like 1/m0."""
+    from rnsfmu.controller import Controller
+    plant = _plant()
+    ctrl, law = _flex_law(kind, plant)
+    fixed = Controller(plant.arm, kind).function()
+    th = np.deg2rad([-12.0, 58.0, 63.0])
+    F = np.array([3.0, -8.0])
+    gaps = []
+    for m0 in (1e3, 1e5):      # beyond ~1e6 kg the inverse of the EE-rooted M5 (entries ~ m0) loses the digits
+        p = plant.arm.layout.vector(**{"base.mass": m0})
+        args = dict(theta=th, theta_dot=np.array([0.2, -0.4, 0.3]), f_meas=6.0, x_des=0.02, v_des=0.1, a_des=0.5,
+                    f_des=10.0, base_force=F, p=p)
+        c = ctrl.vector(fb_mode=1.0) if kind == "rns" else ctrl.vector()
+        a = np.array(law.call({**args, "base_pos": np.zeros(2), "base_vel": np.zeros(2), "c": c})["tau"]).ravel()
+        b = np.array(fixed.call({**args, "c": c[:len(ctrl.fixed_params)]})["tau"]).ravel()
+        gaps.append(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+    if kind == "rns":
+        assert gaps[0] < 1e-11 and gaps[1] < 1e-7
+    else:
+        assert gaps[0] > 1e-3                      # the floating chain's law differs at 1e3 kg (4e-3)
+        assert gaps[1] < 1e-4 and gaps[1] < 2e-2 * gaps[0]    # ~ 1/m0
