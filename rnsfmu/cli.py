@@ -739,6 +739,41 @@ def cmd_export_c(args) -> int:
     return 0
 
 
+def _add_diagram(p: argparse.ArgumentParser):
+    p.add_argument("scenario", help="a scenario name (`rnsfmu list`) or an .ssp file")
+    p.add_argument("--out", type=Path, default=None, help="the PNG to write (default: results/NAME_system.png)")
+    p.add_argument("--mermaid", action="store_true", help="print the diagram as Mermaid text (for Markdown)")
+    p.add_argument("--scenarios-file", type=Path, default=None, help="a user scenarios file (TOML)")
+    _add_build_dir(p)
+
+
+def cmd_diagram(args) -> int:
+    """The block diagram of a scenario's SSP system (or of an .ssp), drawn from its .ssd."""
+    import shutil
+    import tempfile
+    from .engines import build_dir, ensure_fmus, pack
+    from .progress import say
+    from .scenarios import load_scenario
+    from .ssp import diagram, runner
+    tmp = Path(tempfile.mkdtemp(prefix="rnsfmu-diagram-"))
+    try:
+        if args.scenario.endswith(".ssp"):
+            ssp, name = Path(args.scenario), Path(args.scenario).stem
+        else:
+            s = load_scenario(args.scenario, scenarios_file=args.scenarios_file)
+            fmu_dir = build_dir(args.build_dir) / "fmus"
+            ensure_fmus(s, fmu_dir, say=say)
+            ssp, name = pack(s, fmu_dir, tmp / "ssp"), s.name
+        info = runner.load(ssp, tmp)
+        if args.mermaid:
+            print(diagram.mermaid(info))
+        out = args.out or Path(DEFAULT_OUT) / f"{name}_system.png"
+        print(f"wrote {diagram.plot(info, out)}", file=sys.stderr if args.mermaid else sys.stdout)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
 def _add_bench(p: argparse.ArgumentParser):
     p.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
     p.add_argument("--quick", action="store_true", help="few repeats (a smoke run; numbers are rough)")
@@ -803,6 +838,7 @@ SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
     "run": (_add_run, cmd_run, "run one scenario, write its CSV, metrics JSON and .meta.json (units, provenance)"),
     "report": (_add_report, cmd_report, "run all scenarios, print the comparison table, write the plots"),
     "build": (_add_build, cmd_build, "build the FMUs (plant, RNS-C, OS-C, trajectory) and the scenarios' .ssp"),
+    "diagram": (_add_diagram, cmd_diagram, "the block diagram of a scenario's SSP system (PNG, Mermaid)"),
     "export-c": (_add_export_c, cmd_export_c, "export a control law as plain C for an embedded target"),
     "bench": (_add_bench, cmd_bench, "benchmark the laws and the co-simulation against the alternatives"),
     "analyze": (_add_analyze, cmd_analyze, "linear analysis: closed-loop modes along the path, stability limits"),
