@@ -131,6 +131,12 @@ FMI2_CS_FUNCTIONS = (
     "fmi2SerializeFMUstate fmi2DeSerializeFMUstate fmi2GetDirectionalDerivative fmi2SetRealInputDerivatives "
     "fmi2GetRealOutputDerivatives fmi2DoStep fmi2CancelStep fmi2GetStatus fmi2GetRealStatus "
     "fmi2GetIntegerStatus fmi2GetBooleanStatus fmi2GetStringStatus").split()
+# ... and of Model Exchange: the one wrapper defines both (a co-simulation-only FMU refuses ME instances).
+FMI2_ME_FUNCTIONS = (
+    "fmi2EnterEventMode fmi2NewDiscreteStates fmi2EnterContinuousTimeMode fmi2CompletedIntegratorStep "
+    "fmi2SetTime fmi2SetContinuousStates fmi2GetDerivatives fmi2GetEventIndicators fmi2GetContinuousStates "
+    "fmi2GetNominalsOfContinuousStates").split()
+FMI2_FUNCTIONS = FMI2_CS_FUNCTIONS + FMI2_ME_FUNCTIONS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -343,13 +349,18 @@ def _exported(so: Path) -> list[str]:
     return [s for sl in binformat.inspect(so).slices for s in sl.exports]
 
 
-def check_binary(path, platform_name: str) -> "binformat.Binary":
+def check_binary(path, platform_name: str, fmi_version: int = 2) -> "binformat.Binary":
     """The post-build checks of one platform's binary (BuildError on the first failure): its format and
     architecture(s) are the platform's (darwin64: x86_64 and arm64 in one universal file); it is a shared
-    library; it exports every FMI 2.0 co-simulation function and nothing else (save the linker's own
+    library; it exports every FMI 2.0 function (co-simulation and Model Exchange) and nothing else (save the linker's own
     symbols); it loads no library but the C runtime (Windows: also KERNEL32); a Mach-O arm64 slice is
-    (ad hoc) code-signed, which Apple silicon requires."""
+    (ad hoc) code-signed, which Apple silicon requires. ``fmi_version`` 3: the fmi3* functions
+    (builder3.FMI3_FUNCTIONS) instead."""
     path = Path(path)
+    prefix, required = "fmi2", FMI2_FUNCTIONS
+    if fmi_version == 3:
+        from .builder3 import FMI3_FUNCTIONS
+        prefix, required = "fmi3", FMI3_FUNCTIONS
     b = binformat.inspect(path)
     fmt = FORMATS[platform_name]
     want = ["x86_64", "arm64"] if platform_name == "darwin64" else ["x86_64"]
@@ -359,10 +370,10 @@ def check_binary(path, platform_name: str) -> "binformat.Binary":
         where = f"{path.name} ({platform_name} {s.arch})"
         if s.kind != "shared":
             raise BuildError(f"{where}: not a shared library")
-        extra = [e for e in s.exports if not e.startswith("fmi2") and e not in _LINKER_SYMBOLS[fmt]]
+        extra = [e for e in s.exports if not e.startswith(prefix) and e not in _LINKER_SYMBOLS[fmt]]
         if extra:
             raise BuildError(f"{where} exports non-FMI symbols: {extra[:10]}")
-        missing = [f for f in FMI2_CS_FUNCTIONS if f not in s.exports]
+        missing = [f for f in required if f not in s.exports]
         if missing:
             raise BuildError(f"{where} does not export {missing[:10]}")
         libs = [n for n in s.libraries if not _ALLOWED_LIBRARIES[fmt](n)]
@@ -376,7 +387,7 @@ def check_binary(path, platform_name: str) -> "binformat.Binary":
 def _compile_target(src_dir: Path, sources: list, target: Target, out: Path, tmp: Path, opt_level: str) -> Path:
     objs = []
     for c in sources:
-        flags = WRAPPER_FLAGS if c.name == "fmi2_wrapper.c" else generated_flags(target.cc)
+        flags = WRAPPER_FLAGS if c.name in ("fmi2_wrapper.c", "fmi3_wrapper.c") else generated_flags(target.cc)
         obj = tmp / (c.stem + ".o")
         _run([*target.cc, *flags, *target.compile_flags, opt_level, "-I", src_dir, "-c", c, "-o", obj],
              f"compiling {c.name} ({target.arch}, {' '.join(target.cc[1:]) or target.cc[0]})", cwd=tmp)
@@ -389,7 +400,7 @@ def _compile_target(src_dir: Path, sources: list, target: Target, out: Path, tmp
     return out
 
 
-def compile_sources(src_dir, out_so, opt_level: str = "-O2", platform: str = "linux64") -> Path:
+def compile_sources(src_dir, out_so, opt_level: str = "-O2", platform: str = "linux64", fmi_version: int = 2) -> Path:
     """Compile every .c of src_dir into the shared library out_so of one FMI platform.
 
     fmi2_wrapper.c gets WRAPPER_FLAGS, the others (CasADi code) GENERATED_FLAGS. Checks that no object
@@ -414,21 +425,22 @@ def compile_sources(src_dir, out_so, opt_level: str = "-O2", platform: str = "li
             built = slices[0]
         else:
             built = binformat.fat_macho(slices, Path(tmp) / out_so.name)
-        check_binary(built, platform)
+        check_binary(built, platform, fmi_version)
         shutil.copyfile(built, out_so)
     return out_so
 
 
-def compile_platforms(src_dir, bin_dir, model_identifier: str, platforms, opt_level: str = "-O2") -> dict[str, Path]:
+def compile_platforms(src_dir, bin_dir, model_identifier: str, platforms, opt_level: str = "-O2",
+                      fmi_version: int = 2) -> dict[str, Path]:
     """Compile src_dir for each platform into bin_dir/<platform>/<id><ext>, the platforms in parallel
     (one compiler process per CPU). Returns {platform: binary}."""
     from concurrent.futures import ThreadPoolExecutor
     bin_dir = Path(bin_dir)
     jobs = {p: bin_dir / p / f"{model_identifier}{EXTENSIONS[p]}" for p in platforms}
     if len(jobs) <= 1:
-        return {p: compile_sources(src_dir, out, opt_level, p) for p, out in jobs.items()}
+        return {p: compile_sources(src_dir, out, opt_level, p, fmi_version) for p, out in jobs.items()}
     with ThreadPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1)) as pool:
-        futures = {p: pool.submit(compile_sources, src_dir, out, opt_level, p) for p, out in jobs.items()}
+        futures = {p: pool.submit(compile_sources, src_dir, out, opt_level, p, fmi_version) for p, out in jobs.items()}
         return {p: f.result() for p, f in futures.items()}
 
 
@@ -467,9 +479,11 @@ def _base_hash(spec: FmuSpec, opt_level: str) -> str:
         "n_states": spec.n_states, "substep_parameter": spec.substep_parameter,
         "default_experiment": (spec.extra or {}).get("default_experiment"),
         "enumerations": (spec.extra or {}).get("enumerations"),
+        "model_exchange": spec.model_exchange, "state_variables": list(spec.state_variables),
     }, sort_keys=True, default=repr))
-    for name in ("init", "step", "output"):
-        feed(name, _function_text(getattr(spec, name)))
+    for name in ("init", "step", "output", "derivatives", "event_update"):
+        if getattr(spec, name) is not None:
+            feed(name, _function_text(getattr(spec, name)))
     for f in WRAPPER_FILES:
         feed(f, (HERE / f).read_bytes())
     for f in ("builder.py", "codegen.py", "mdesc.py", "units.py", "spec.py", "docs.py"):
@@ -528,11 +542,18 @@ class _Lock:
         self.fh.close()          # releases the lock
 
 
-def build_fmu(spec: FmuSpec, out_dir, opt_level: str = "-O2", force: bool = False, platforms=None) -> Path:
+def build_fmu(spec: FmuSpec, out_dir, opt_level: str = "-O2", force: bool = False, platforms=None,
+              fmi_version: int = 2) -> Path:
     """Build ``out_dir/<model_identifier>.fmu`` (skipped when nothing changed) with a binary for each of
     ``platforms`` (default: those of using_platforms, else linux64) that this machine can build; one
     it cannot is skipped with a one-line note. An FMU already built from the same inputs for these
-    platforms and more is reused as it is."""
+    platforms and more is reused as it is. ``fmi_version`` 3: the FMI 3.0 FMU of the same spec and
+    generated code (builder3.build_fmu3: ``out_dir/<id>.fmu``, give it its own folder)."""
+    if fmi_version == 3:
+        from .builder3 import build_fmu3
+        return build_fmu3(spec, out_dir, opt_level, force, platforms)
+    if fmi_version != 2:
+        raise BuildError(f"FMI version {fmi_version!r}: 2 or 3")
     table = codegen.validate(spec)
     out_dir = Path(out_dir)
     mid = spec.model_identifier
