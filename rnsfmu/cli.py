@@ -821,6 +821,28 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _add_sweep(p: argparse.ArgumentParser):
+    from .sweep import add_arguments
+    add_arguments(p)
+
+
+def cmd_sweep(args) -> int:
+    """Model-uncertainty sweep on Dask (rnsfmu.sweep)."""
+    from .sweep import cmd_sweep as run
+    return run(args)
+
+
+def _add_sweep_report(p: argparse.ArgumentParser):
+    from .sweep_report import add_arguments
+    add_arguments(p)
+
+
+def cmd_sweep_report(args) -> int:
+    """Degradation curves and the table of a sweep (rnsfmu.sweep_report)."""
+    from .sweep_report import cmd_sweep_report as run
+    return run(args)
+
+
 def _add_analyze(p: argparse.ArgumentParser):
     from .analysis import add_analyze_arguments
     add_analyze_arguments(p)
@@ -842,6 +864,8 @@ SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
     "export-c": (_add_export_c, cmd_export_c, "export a control law as plain C for an embedded target"),
     "bench": (_add_bench, cmd_bench, "benchmark the laws and the co-simulation against the alternatives"),
     "analyze": (_add_analyze, cmd_analyze, "linear analysis: closed-loop modes along the path, stability limits"),
+    "sweep": (_add_sweep, cmd_sweep, "model-uncertainty sweep on Dask: many runs with perturbed parameters, one table"),
+    "sweep-report": (_add_sweep_report, cmd_sweep_report, "degradation curves (PNG) and table of a sweep's folder"),
 }
 
 
