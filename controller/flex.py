@@ -14,10 +14,13 @@ displacement of B from its rest position) and velocity ``base_vel`` (V_B), and t
   tau = M_Al^T V_dot_ref + M_l (theta_dd_p + theta_dd_n) + J^T F_B + c_l + g_l (fb_mode is not used).
   With the contact force equal to f_ref n_out the closed loop has V_A_dot = V_dot_ref exactly.
   Null-space terms: (21) ``k_rl``, (23) ``k_null`` as in laws.py, and the base damping ``k_bd``:
-  theta_dd_n += k_bd P (J P)^+ (a_B0 - (F_B - D_v V_B) / m0), P = I - M_Al^+ M_Al, a_B0 = V_dot_ref -
-  J theta_dd_p - J_dot theta_dot the base acceleration without it, D_v = ``base_damping_target``: the
-  null-space acceleration (it leaves V_A_dot and the total momentum's rate unchanged) that brings the arm's
-  force on B, m0 V_B_dot - F_B, towards -D_v V_B (least squares; for 3 joints P (J P)^+ has rank 1).
+  theta_dd_n += k_bd P (J P)^+ r, P = I - M_Al^+ M_Al, D_v = ``base_damping_target``, a null-space
+  acceleration (it leaves V_A_dot and the total momentum's rate unchanged) that shapes the arm's force on B,
+  R = m0 V_B_dot - F_B (least squares; for 3 joints P (J P)^+ has rank 1). ``bd_mode`` 0: r = D_v V_B / m0,
+  which adds -D_v V_B to R (a damper on B, as far as the one null-space direction J P reaches); ``bd_mode`` 1:
+  r = a_B0 - (F_B - D_v V_B) / m0 with a_B0 = V_dot_ref - J theta_dd_p - J_dot theta_dot the base acceleration
+  without the term, which drives the whole of R towards -D_v V_B (the issue's literal reading; it must also
+  cancel the task's own reaction, and in the study the self-motion it needs diverges).
 
   OS-C: the operational-space law of the floating chain (Khatib/Sentis's underactuated form, in the
   EE-rooted coordinates q5 = (p_A, theta) of the RNS model, where the joint torques enter as S^T tau,
@@ -48,7 +51,11 @@ def flex_parameters(kind: str) -> list[Parameter]:
     if kind == "rns":
         params += [Parameter("k_bd", 0.0, "1", "gain of the base-damping null-space acceleration; 1 = on", min=0.0),
                    Parameter("base_damping_target", 500.0, "N.s/m",
-                             "D_v: the arm's force on the base is driven towards -D_v V_B", min=0.0)]
+                             "D_v of the base-damping term: -D_v V_B is added to the arm's force on the base "
+                             "(bd_mode 0) or that force is driven towards it (bd_mode 1)", min=0.0),
+                   Parameter("bd_mode", 0.0, "", "base-damping term: 0 adds the damper force -D_v V_B to the "
+                                                 "arm's force on B, 1 drives that whole force to -D_v V_B "
+                                                 "(diverges: docs/flexible-base.md)", "Boolean")]
     return params
 
 
@@ -108,7 +115,9 @@ class FlexController(Controller):
             thdd_RL = P @ t["dM_Al"].T @ A_inv @ M_Al @ thd                      # (21)
             m0 = p[self.arm.layout.index["base.mass"]]
             a_B0 = V_dot_ref - J @ thdd_p - t["Jdot_qd"]
-            r = a_B0 - (F_B - cp["base_damping_target"] * V_B) / m0
+            D_v = cp["base_damping_target"]
+            # bd_mode 0: add -D_v V_B to the arm's force on B; 1: drive that force to -D_v V_B (the whole of it)
+            r = ca.if_else(cp["bd_mode"] > 0.5, a_B0 - (F_B - D_v * V_B) / m0, D_v * V_B / m0)
             JP = J @ P
             if n == 3:     # rank 1: (J P)^+ = (J P)^T / |J P|_F^2
                 nrm = ca.sumsqr(JP)

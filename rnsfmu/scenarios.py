@@ -120,12 +120,15 @@ def scenario_names(family: str | None = None, scenarios_file=None) -> list[str]:
 
 
 def scenario_family(name: str, scenarios_file=None) -> str:
-    """ "planar" or "spatial": the family of the scenario's arm (no resolution)."""
+    """ "planar" or "spatial": the family of the scenario's arm (no resolution); "flex" for ``family = "flex"`` (the
+    planar arm on a flexible base, ``rnsfmu.flex_study``)."""
     from .plant.arms import is_planar, resolve_arm
     data = _data(scenarios_file)
     raw = data["scenarios"].get(name)
     if raw is None:
         raise ScenarioError(f"unknown scenario {name!r}; valid: {', '.join(data['scenarios'])}")
+    if raw.get("family") == "flex":
+        return "flex"
     arm = raw.get("arm", data["defaults"].get("arm", "paper3r"))
     try:
         return "planar" if is_planar(resolve_arm(arm)) else "spatial"
@@ -358,6 +361,9 @@ def load_scenario(name: str, scenarios_file=None, **overrides) -> Scenario:
     if scenario_family(name, scenarios_file) == "spatial":
         from .spatial_scenarios import resolve_spatial
         return resolve_spatial(name, _merge(data.get("spatial_defaults", {}), data["scenarios"][name]), overrides)
+    if scenario_family(name, scenarios_file) == "flex":
+        from .flex_study import resolve_flex
+        return resolve_flex(name, _merge(data["defaults"], data["scenarios"][name]), overrides)
     raw = _merge(data["defaults"], data["scenarios"][name])
     unknown = set(raw) - set(SETTINGS) - {"controller_parameters", "trajectory", "plant", "model"}
     if unknown:

@@ -203,7 +203,8 @@ def _closed_loop(kind, overrides, seed, n_states=6, gravity=0.0):
 
 
 @pytest.mark.parametrize("kind, overrides", [("rns", {}), ("rns", {"k_rl": 1.0}), ("rns", {"k_null": 1.0}),
-                                             ("rns", {"k_bd": 1.0}), ("os", {}), ("os", {"k_null": 1.0})])
+                                             ("rns", {"k_bd": 1.0}), ("rns", {"k_bd": 1.0, "bd_mode": 1.0}),
+                                             ("os", {}), ("os", {"k_null": 1.0})])
 def test_closed_loop_world_ee_acceleration_is_the_reference(kind, overrides):
     """With the measured F_B and V_B (floating-base model, m0 = m_b), V_A_dot = V_dot_ref in the world frame to
     the finite difference's accuracy, whatever the null-space term."""
@@ -227,12 +228,12 @@ def test_fixed_base_model_misses_the_reference():
 
 
 def test_base_damping_term_is_the_least_squares_null_space_acceleration():
-    """k_bd = 1: the arm's force on B, R = m_b V_B_dot - F_B, is the least-squares approach to -D_v V_B over the
-    null-space accelerations: R + D_v V_B is orthogonal to J p (p spanning the null space of M_Al), and the
+    """k_bd = 1, bd_mode = 1: the arm's force on B, R = m_b V_B_dot - F_B, is the least-squares approach to -D_v V_B
+    over the null-space accelerations: R + D_v V_B is orthogonal to J p (p spanning the null space of M_Al), and the
     term moves R towards the target."""
     from rnsfmu.plant import PlanarRNSModel
     D_v = 500.0
-    with_term = _closed_loop("rns", {"k_bd": 1.0, "base_damping_target": D_v}, seed=11, n_states=4)
+    with_term = _closed_loop("rns", {"k_bd": 1.0, "base_damping_target": D_v, "bd_mode": 1.0}, seed=11, n_states=4)
     without = _closed_loop("rns", {"base_damping_target": D_v}, seed=11, n_states=4)
     for r, r0 in zip(with_term, without):
         plant = r["plant"]
@@ -247,6 +248,26 @@ def test_base_damping_term_is_the_least_squares_null_space_acceleration():
         assert abs((R - target) @ Jp) < 1e-8 * np.linalg.norm(R) * np.linalg.norm(Jp) + 1e-9
         assert np.linalg.norm(R - target) <= np.linalg.norm(R0 - target) + 1e-9
         assert np.linalg.norm(R - R0) > 1e-3            # the term does act
+
+
+def test_base_damping_term_adds_a_damper_along_the_null_space_direction():
+    """k_bd = 1, bd_mode = 0: the term changes the arm's force on B by the projection of -D_v V_B onto J p (the one
+    direction the null space reaches), and the task acceleration not at all (tested above)."""
+    from rnsfmu.plant import PlanarRNSModel
+    D_v = 800.0
+    with_term = _closed_loop("rns", {"k_bd": 1.0, "base_damping_target": D_v}, seed=12, n_states=4)
+    without = _closed_loop("rns", {"base_damping_target": D_v}, seed=12, n_states=4)
+    fn = None
+    for r, r0 in zip(with_term, without):
+        plant = r["plant"]
+        fn = fn or PlanarRNSModel(plant.arm).functions()["terms"]
+        t = dict(zip(fn.name_out(), fn(r["th"], r["thd"], np.zeros(2), r["q"][:plant.arm.np])))
+        _, _, Vt = np.linalg.svd(np.array(t["M_Al"]))
+        u = np.array(t["J"]) @ Vt[-1]
+        u /= np.linalg.norm(u)
+        dR = M_B * (r["a_B"] - r0["a_B"])
+        np.testing.assert_allclose(dR, -D_v * (r["V_B"] @ u) * u, rtol=1e-6, atol=1e-8)
+        assert np.linalg.norm(dR) > 1.0
 
 
 def test_fixed_base_model_option_is_the_planar_law():
