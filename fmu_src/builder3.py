@@ -74,7 +74,7 @@ def build_fmu3(spec: FmuSpec, out_dir, opt_level: str = "-O2", force: bool = Fal
     """Build ``out_dir/<model_identifier>.fmu`` as FMI 3.0 (see the module docstring); the platforms as
     builder.build_fmu takes them (default: those of builder.using_platforms, else linux64)."""
     table = codegen.validate(spec)
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir).resolve()          # the compiler runs in a temporary folder
     mid = spec.model_identifier
     if isinstance(platforms, str):
         platforms = builder.parse_platforms(platforms)

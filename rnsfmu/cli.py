@@ -642,6 +642,10 @@ def _add_build(p: argparse.ArgumentParser):
                         "(x86_64 + arm64 in one universal file), or 'all' (default: all that this machine can "
                         "build, said on stderr; win64 and darwin64 need the cross compiler: pip install "
                         "'rnsfmu[cross]')")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="FMI version of the FMUs: 2 (default; OUT/fmus and the scenarios' .ssp) or 3 (the same "
+                        "FMUs as FMI 3.0 co-simulation FMUs with array variables and adjoint derivatives, into "
+                        "OUT/fmus3, no .ssp; docs/fmi3.md)")
     _add_build_dir_to_build(p)
 
 
@@ -667,7 +671,8 @@ def cmd_build(args) -> int:
     from .fmu import builder
     from .scenarios import load_scenario, scenario_names
     t0 = time.perf_counter()
-    fmu_dir = args.out / "fmus"
+    fmi3 = getattr(args, "fmi", 2) == 3
+    fmu_dir = args.out / ("fmus3" if fmi3 else "fmus")
     try:
         asked = builder.parse_platforms(getattr(args, "platforms", None))
     except builder.BuildError as exc:
@@ -691,10 +696,20 @@ def cmd_build(args) -> int:
                 raise UsageError(f"arm {desc.name!r} is planar: `rnsfmu build` without --arm builds its FMUs")
             if desc.n < 6:
                 raise UsageError(f"arm {desc.name!r} has {desc.n} joints: the 6-D pose task needs at least 6")
-            paths += list(build_arm(desc, fmu_dir, name=desc.name, progress=say).values())
-            if args.arm is not None:
+            if fmi3:
+                from .fmu.builder3 import build_fmu3
+                from .fmu.spatial_models import arm_specs
+                for spec in arm_specs(desc, desc.name):
+                    say(spec.model_identifier)
+                    paths.append(build_fmu3(spec, fmu_dir))
+            else:
+                paths += list(build_arm(desc, fmu_dir, name=desc.name, progress=say).values())
+            if args.arm is not None and not fmi3:
                 names = [n for n in scenario_names("spatial") if load_scenario(n).arm == args.arm]
                 paths += [pack(load_scenario(n), fmu_dir, args.out / "ssp") for n in names]
+        elif fmi3:
+            from .fmu.builder3 import build_all3
+            paths += list(build_all3(fmu_dir, progress=say).values())
         else:
             from .fmu.models import build_all
             paths += list(build_all(fmu_dir, progress=say).values())
