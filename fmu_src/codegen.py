@@ -9,6 +9,17 @@ functions are added (forward mode, exact):
 * ``<id>_dder0(x, u, p, t, du, dp) -> dy``: the same through ``x = init(p)``
   (initialization mode; x is ignored).
 
+With Model Exchange (``spec.model_exchange``, see spec.py) four more:
+
+* ``<id>_deriv(x, u, p, t) -> dx_c/dt`` (spec.derivatives);
+* ``<id>_update(x, u, p, t) -> x`` (spec.event_update, or x unchanged);
+* ``<id>_me_dder(x, u, p, t, dx, du) -> [d(dx_c/dt); dy]``: forward mode along the
+  continuous states and the inputs (dx has n_states entries, the wrapper fills x_c's);
+* ``<id>_me_dder0(x, u, p, t, du, dp) -> [d(dx_c/dt); dy]`` through ``x = init(p)``.
+
+The derivative variables ``der(<state>)`` are not rows of the variable table (which
+FMI 3.0 shares); their value references follow it (:func:`derivative_rows`).
+
 ``model_config.h`` is the per-FMU data of the generic wrapper (see fmi2_wrapper.h).
 """
 from __future__ import annotations
@@ -25,6 +36,7 @@ C_TYPES = {"Real": "CFG_TYPE_REAL", "Integer": "CFG_TYPE_INTEGER", "Boolean": "C
 C_VARIABILITY = {"fixed": "CFG_VAR_FIXED", "tunable": "CFG_VAR_TUNABLE",
                  "discrete": "CFG_VAR_DISCRETE", "continuous": "CFG_VAR_CONTINUOUS"}
 ENTRY_POINTS = ("init", "step", "output", "dder", "dder0")
+ME_ENTRY_POINTS = ("deriv", "update", "me_dder", "me_dder0")
 
 # CodeGenerator options (CasADi 3.8). with_mem=False: no memory objects, no
 # static state; with_export=False: the generated functions get no export
@@ -58,6 +70,31 @@ def rows(spec: FmuSpec) -> list[Row]:
         for i, v in enumerate(vs):
             out.append(Row(len(out), kind, i, v, _variability(kind, v)))
     return out
+
+
+DERIVATIVE_UNITS = {"rad": "rad/s", "rad/s": "rad/s2", "m": "m/s", "m/s": "m/s2", "": "1/s", "1": "1/s"}
+
+
+def derivative_rows(spec: FmuSpec, table: list[Row]) -> list[Row]:
+    """The local variables ``der(<state>)`` of Model Exchange, after the table (VR = len(table) + i).
+
+    kind "local", index i into dx_c/dt; empty without Model Exchange."""
+    if not spec.model_exchange:
+        return []
+    by_name = {r.var.name: r for r in table}
+    out = []
+    for i, name in enumerate(spec.state_variables):
+        sv = by_name[name].var
+        unit = DERIVATIVE_UNITS.get(sv.unit, f"{sv.unit}/s")
+        out.append(Row(len(table) + i, "local", i,
+                       Variable(f"der({name})", None, unit, f"time derivative of {name}"), "continuous"))
+    return out
+
+
+def state_rows(spec: FmuSpec, table: list[Row]) -> list[Row]:
+    """The output rows that are the continuous states x_c, in state order."""
+    by_name = {r.var.name: r for r in table}
+    return [by_name[n] for n in spec.state_variables]
 
 
 def _variability(kind: str, v: Variable) -> str:
@@ -179,6 +216,7 @@ def validate(spec: FmuSpec) -> list[Row]:
     _check_fn(spec.step, "step", [nx, nu, np_, 1, 1], [nx])
     _check_fn(spec.output, "output", [nx, nu, np_, 1], [ny])
     enumerations(spec)
+    _validate_me(spec, table)
     if spec.substep_parameter is not None:
         sub = [r for r in table if r.kind == "parameter" and r.var.name == spec.substep_parameter]
         if not sub or sub[0].var.type != "Real":
@@ -186,6 +224,42 @@ def validate(spec: FmuSpec) -> list[Row]:
         if not float(sub[0].var.start) > 0:
             raise SpecError(f"substep_parameter {spec.substep_parameter!r} must start > 0")
     return table
+
+
+def _validate_me(spec: FmuSpec, table: list[Row]) -> None:
+    """The Model Exchange part of the contract (spec.py)."""
+    if not spec.model_exchange:
+        if spec.derivatives is not None or spec.event_update is not None or spec.state_variables:
+            raise SpecError("derivatives/event_update/state_variables given but model_exchange is False")
+        return
+    nx, nu, np_, nxc = spec.n_states, len(spec.inputs), len(spec.parameters), spec.n_cstates
+    if spec.derivatives is not None:
+        _check_fn(spec.derivatives, "derivatives", [nx, nu, np_, 1], [nxc])
+    if nxc > nx:
+        raise SpecError(f"derivatives: {nxc} continuous states, more than n_states = {nx}")
+    if spec.event_update is not None:
+        _check_fn(spec.event_update, "event_update", [nx, nu, np_, 1], [nx])
+    names = list(spec.state_variables)
+    if len(names) != nxc or len(set(names)) != nxc:
+        raise SpecError(f"state_variables: {len(names)} distinct names needed, one per continuous state ({nxc})")
+    by_name = {r.var.name: r for r in table}
+    for n in names:
+        r = by_name.get(n)
+        if r is None or r.kind != "output" or r.var.type != "Real" or r.variability != "continuous":
+            raise SpecError(f"state variable {n!r} is not a continuous Real output")
+    if nxc == 0:
+        return
+    # the state outputs must equal x_c: checked at the start values with x_c moved off init(p)
+    import numpy as np
+    p0 = np.array([float(v.start) for v in spec.parameters])
+    u0 = np.array([float(v.start) for v in spec.inputs])
+    x = np.array(spec.init(p0)).ravel()
+    x[:nxc] += 1e-3 * np.arange(1, nxc + 1)
+    y = np.array(spec.output(x, u0, p0, 0.0)).ravel()
+    got = y[[r.index for r in state_rows(spec, table)]]
+    if not np.allclose(got, x[:nxc], rtol=0, atol=1e-12):
+        raise SpecError(f"state_variables {names} do not equal the first {nxc} entries of the state "
+                        f"(output gives {got}, x_c = {x[:nxc]})")
 
 
 def _finite(x) -> bool:
@@ -243,10 +317,49 @@ def entry_functions(spec: FmuSpec) -> dict[str, ca.Function]:
     names = ["x", "u", "p", "t", "du", "dp"]
     dder = ca.Function(f"{mid}_dder", [x, u, p, t, du, dp], [fwd(y)], names, ["dy"])
     dder0 = ca.Function(f"{mid}_dder0", [x, u, p, t, du, dp], [fwd(y0)], names, ["dy"])
-    if all(f.is_a("SXFunction") for f in (spec.init, spec.output)):
+    sx = all(f.is_a("SXFunction") for f in (spec.init, spec.output))
+    if sx:
         # SX models: flat SX derivative code, without nested calls
         dder, dder0 = dder.expand(), dder0.expand()
-    return {"init": init, "step": step, "output": output, "dder": dder, "dder0": dder0}
+    fns = {"init": init, "step": step, "output": output, "dder": dder, "dder0": dder0}
+    if spec.model_exchange:
+        # flat SX for algebraic blocks; with dynamics an MX graph calling the model's ODE and its derivative
+        fns.update(_me_functions(spec, init, output, sx and spec.derivatives is None))
+    return fns
+
+
+def _me_functions(spec: FmuSpec, init: ca.Function, output: ca.Function, sx: bool) -> dict[str, ca.Function]:
+    """deriv, update, me_dder, me_dder0 (ME_ENTRY_POINTS) from the spec's functions."""
+    mid = spec.model_identifier
+    nx, nu, np_, nxc = spec.n_states, len(spec.inputs), len(spec.parameters), spec.n_cstates
+    x, u, p, t = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", np_), ca.MX.sym("t")
+    dx, du, dp = ca.MX.sym("dx", nx), ca.MX.sym("du", nu), ca.MX.sym("dp", np_)
+    names = ["x", "u", "p", "t"]
+
+    def xdot(xx):
+        return spec.derivatives(xx, u, p, t) if spec.derivatives is not None else ca.MX(0, 1)
+
+    def fwd(e, pairs):
+        out = ca.MX.zeros(e.numel(), 1)
+        for var, d in pairs:
+            if var.numel():
+                out = out + ca.jtimes(e, var, d)
+        return ca.densify(out)
+
+    deriv = ca.Function(f"{mid}_deriv", [x, u, p, t], [ca.densify(xdot(x))], names, ["xdot"])
+    new_x = spec.event_update(x, u, p, t) if spec.event_update is not None else x
+    update = ca.Function(f"{mid}_update", [x, u, p, t], [ca.densify(new_x)], names, ["x_next"])
+    both = ca.vertcat(xdot(x), output(x, u, p, t))
+    x0 = init(p)
+    both0 = ca.vertcat(xdot(x0), output(x0, u, p, t))
+    me_dder = ca.Function(f"{mid}_me_dder", [x, u, p, t, dx, du], [fwd(both, [(x, dx), (u, du)])],
+                          names + ["dx", "du"], ["dz"])
+    me_dder0 = ca.Function(f"{mid}_me_dder0", [x, u, p, t, du, dp], [fwd(both0, [(u, du), (p, dp)])],
+                           names + ["du", "dp"], ["dz"])
+    fns = {"deriv": deriv, "update": update, "me_dder": me_dder, "me_dder0": me_dder0}
+    if sx:
+        fns = {k: f.expand() for k, f in fns.items()}
+    return fns
 
 
 def generate_casadi(spec: FmuSpec, fns: dict[str, ca.Function], directory) -> tuple[str, str]:
@@ -254,8 +367,9 @@ def generate_casadi(spec: FmuSpec, fns: dict[str, ca.Function], directory) -> tu
     mid = spec.model_identifier
     base = f"{mid}_model"
     gen = ca.CodeGenerator(f"{base}.c", codegen_options(mid))
-    for key in ENTRY_POINTS:
-        gen.add(fns[key])
+    for key in ENTRY_POINTS + ME_ENTRY_POINTS:
+        if key in fns:
+            gen.add(fns[key])
     gen.generate(str(directory) + "/")
     c_text = (directory / f"{base}.c").read_text()
     # the wrapper promises no heap use and no mutable globals
@@ -322,6 +436,20 @@ def _bounds(r: Row) -> tuple[str, str]:
             _c_double(hi) if hi is not None else "HUGE_VAL")
 
 
+def _me_config(spec: FmuSpec, table: list[Row]) -> list[str]:
+    """The Model Exchange part of model_config.h: sizes, the state variables' VRs, the der() names."""
+    lines = ["", "/* Model Exchange (FMI 2.0 section 3): 0 = co-simulation only. The continuous states are",
+             " * x[0 .. CFG_N_CSTATES-1]; der(state i) has value reference CFG_N_VARS + i. */",
+             f"#define CFG_HAS_ME {int(bool(spec.model_exchange))}",
+             f"#define CFG_N_CSTATES {spec.n_cstates}",
+             "#define CFG_N_EVENT_INDICATORS 0"]
+    if spec.model_exchange and spec.n_cstates:
+        vrs = ", ".join(f"{r.vr}u" for r in state_rows(spec, table))
+        names = ", ".join(_c_string(r.var.name) for r in derivative_rows(spec, table))
+        lines += [f"#define CFG_STATE_VRS {{{vrs}}}", f"#define CFG_DER_NAMES {{{names}}}"]
+    return lines
+
+
 def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], guid: str,
                   casadi_header: str) -> str:
     """The text of ``model_config.h``."""
@@ -354,8 +482,9 @@ def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], 
         "",
         "/* CasADi entry points (casadi_real = double) */",
     ]
-    for key in ENTRY_POINTS:
-        lines.append(f"#define CFG_FN_{key.upper()} {fns[key].name()}")
+    for key in ENTRY_POINTS + ME_ENTRY_POINTS:
+        if key in fns:
+            lines.append(f"#define CFG_FN_{key.upper()} {fns[key].name()}")
     lines += [
         "",
         "/* work sizes: the largest Function.sz_arg/sz_res/sz_iw/sz_w of the entry points */",
@@ -364,10 +493,11 @@ def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], 
         f"#define CFG_SZ_IW {sz['iw']}",
         f"#define CFG_SZ_W {sz['w']}",
     ]
-    for key in ENTRY_POINTS:  # compile-time cross-check with the CasADi header
+    for key in [k for k in ENTRY_POINTS + ME_ENTRY_POINTS if k in fns]:  # cross-check with the CasADi header
         n = fns[key].name()
         for s in ("ARG", "RES", "IW", "W"):
             lines.append(f"typedef char cfg_check_{key}_{s.lower()}[({n}_SZ_{s} <= CFG_SZ_{s}) ? 1 : -1];")
+    lines += _me_config(spec, table)
     lines += ["", "/* FNV-1a 32 of CFG_GUID: the per-FMU part of the instance tag (checked at start-up) */",
               f"#define CFG_GUID_HASH {guid_hash(guid):#010x}ul",
               "", "/* {vr, kind, index, type, variability, start, min, max, name};",

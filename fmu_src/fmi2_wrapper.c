@@ -41,6 +41,17 @@
  *   linked list of that instance; fmi2FreeInstance frees the ones still open;
  * - never crash the importer: NULL pointers and sizes are checked;
  * - errors and warnings are logged whatever loggingOn says (log_enabled);
+ * - Model Exchange (FMI 2.0 section 3) in the same binary when model_config.h
+ *   says CFG_HAS_ME: fmi2Instantiate with fmi2ModelExchange gives an instance
+ *   whose state machine is that of section 3.2.3 (instantiated ->
+ *   initializationMode -> eventMode <-> continuousTimeMode -> terminated); the
+ *   continuous states are x[0 .. CFG_N_CSTATES-1] of the same state vector
+ *   (the importer integrates them with deriv(x, u, p, t)); the rest of x are
+ *   discrete states, replaced by update(x, u, p, t) in fmi2NewDiscreteStates;
+ *   the outputs are output(x, u, p, t) as in co-simulation. The variables
+ *   der(state i) have value references CFG_N_VARS + i. No event indicators,
+ *   no time events. Calls of one interface on an instance of the other are
+ *   refused with a logged reason; the checks above hold for both;
  * - source FMUs link together: with FMI2_FUNCTION_PREFIX defined (to
  *   "<modelIdentifier>_", as FMI 2.0 section 2.1.1 asks for static linking;
  *   sources/buildDescription.xml says so), the standard fmi2Functions.h shipped
@@ -67,6 +78,8 @@
 #define NP CFG_N_PARAMS
 #define NY CFG_N_OUTPUTS
 #define NV CFG_N_VARS
+#define NXC CFG_N_CSTATES
+#define NZ CFG_N_EVENT_INDICATORS
 
 #define RNS_NAME_MAX 256
 #define RNS_MSG_MAX 1024
@@ -90,12 +103,15 @@ RNS_STATIC_ASSERT(CFG_SZ_ARG >= 6, sz_arg_min);
 RNS_STATIC_ASSERT(CFG_SZ_RES >= 1, sz_res_min);
 RNS_STATIC_ASSERT(sizeof(double) == 8, double_is_64_bit);
 RNS_STATIC_ASSERT(RNS_INSTANCE_TAG != 0u && RNS_INSTANCE_TAG != RNS_INSTANCE_MAGIC, tag_per_fmu);
+RNS_STATIC_ASSERT(NXC <= NX && NXC >= 0 && NZ == 0, me_sizes);
 
 /* ---------------------------------------------------------- state machine */
 
-/* FMI 2.0 section 4.2.4: states of the co-simulation slave. startAndEnd is
- * "no instance"; stepInProgress never occurs (doStep is synchronous);
- * fatal is never entered (no error here corrupts the process). */
+/* FMI 2.0 section 4.2.4: states of the co-simulation slave, and (eventMode,
+ * continuousTimeMode) those of section 3.2.3 that Model Exchange adds; the
+ * others are shared. startAndEnd is "no instance"; stepInProgress never occurs
+ * (doStep is synchronous); fatal is never entered (no error here corrupts the
+ * process). */
 typedef enum {
     ST_INSTANTIATED = 1 << 0,
     ST_INIT_MODE = 1 << 1,
@@ -103,22 +119,29 @@ typedef enum {
     ST_STEP_FAILED = 1 << 3,
     ST_STEP_CANCELED = 1 << 4,
     ST_TERMINATED = 1 << 5,
-    ST_ERROR = 1 << 6
+    ST_ERROR = 1 << 6,
+    ST_EVENT_MODE = 1 << 7,
+    ST_CT_MODE = 1 << 8
 } ModelState;
 
 #define ST_ANY (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED | \
-                ST_STEP_CANCELED | ST_TERMINATED | ST_ERROR)
+                ST_STEP_CANCELED | ST_TERMINATED | ST_ERROR | ST_EVENT_MODE | ST_CT_MODE)
+/* The states an instance of each interface can be in. */
+#define ST_CS_STATES (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED | \
+                      ST_STEP_CANCELED | ST_TERMINATED | ST_ERROR)
+#define ST_ME_STATES (ST_INSTANTIATED | ST_INIT_MODE | ST_EVENT_MODE | ST_CT_MODE | ST_TERMINATED | \
+                      ST_ERROR)
 /* Which calls are allowed where (FMI 2.0 table in section 4.2.4). */
 #define MASK_SetDebugLogging ST_ANY
 #define MASK_SetupExperiment ST_INSTANTIATED
 #define MASK_EnterInitializationMode ST_INSTANTIATED
 #define MASK_ExitInitializationMode ST_INIT_MODE
-#define MASK_Terminate (ST_STEP_COMPLETE | ST_STEP_FAILED | ST_STEP_CANCELED)
+#define MASK_Terminate (ST_STEP_COMPLETE | ST_STEP_FAILED | ST_STEP_CANCELED | ST_EVENT_MODE | ST_CT_MODE)
 #define MASK_Reset ST_ANY
 #define MASK_FreeInstance ST_ANY
 #define MASK_Get (ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED | ST_STEP_CANCELED | \
-                  ST_TERMINATED | ST_ERROR)
-#define MASK_Set (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE)
+                  ST_TERMINATED | ST_ERROR | ST_EVENT_MODE | ST_CT_MODE)
+#define MASK_Set (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_EVENT_MODE | ST_CT_MODE)
 #define MASK_FMUstate ST_ANY
 #define MASK_DirectionalDerivative MASK_Get
 #define MASK_InputDerivatives (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE)
@@ -127,6 +150,17 @@ typedef enum {
 #define MASK_DoStep ST_STEP_COMPLETE
 #define MASK_CancelStep 0 /* only in stepInProgress, which never occurs */
 #define MASK_GetStatus (ST_STEP_COMPLETE | ST_STEP_FAILED | ST_STEP_CANCELED | ST_TERMINATED)
+/* Model Exchange (FMI 2.0 table in section 3.2.3) */
+#define MASK_SetTime (ST_EVENT_MODE | ST_CT_MODE)
+#define MASK_SetContinuousStates ST_CT_MODE
+#define MASK_GetDerivatives (ST_INIT_MODE | ST_EVENT_MODE | ST_CT_MODE | ST_TERMINATED | ST_ERROR)
+#define MASK_GetEventIndicators MASK_GetDerivatives
+#define MASK_GetContinuousStates MASK_GetDerivatives
+#define MASK_GetNominals (ST_INSTANTIATED | MASK_GetDerivatives)
+#define MASK_EnterEventMode (ST_EVENT_MODE | ST_CT_MODE)
+#define MASK_NewDiscreteStates ST_EVENT_MODE
+#define MASK_EnterContinuousTimeMode ST_EVENT_MODE
+#define MASK_CompletedIntegratorStep ST_CT_MODE
 
 /* Log categories, announced in <LogCategories> of modelDescription.xml. */
 enum { LOG_ERROR = 1 << 0, LOG_WARNING = 1 << 1, LOG_CALLS = 1 << 2 };
@@ -168,10 +202,13 @@ typedef struct Instance {
     fmi2ComponentEnvironment env;
     int logging_on;
     unsigned int log_categories;
+    int me;                    /* 1: a Model Exchange instance, 0: co-simulation */
+    CfgVariable ders[CFG_DIM(NXC)]; /* der(state i): value reference NV + i */
     /* scratch, sized at compile time from the CasADi work sizes */
     double x_a[CFG_DIM(NX)], x_b[CFG_DIM(NX)];
     double y_tmp[CFG_DIM(NY)];
     double du[CFG_DIM(NU)], dp[CFG_DIM(NP)], dy[CFG_DIM(NY)];
+    double xdot[CFG_DIM(NXC)], dx[CFG_DIM(NX)], dz[CFG_DIM(NXC + NY)];
     const casadi_real *arg[CFG_DIM(CFG_SZ_ARG)];
     casadi_real *res[CFG_DIM(CFG_SZ_RES)];
     casadi_int iw[CFG_DIM(CFG_SZ_IW)];
@@ -191,6 +228,10 @@ struct Snapshot {
 };
 
 static const CfgVariable cfg_vars[CFG_DIM(NV)] = CFG_VARIABLES;
+#if NXC > 0
+static const unsigned int cfg_state_vrs[NXC] = CFG_STATE_VRS;
+static const char *const cfg_der_names[NXC] = CFG_DER_NAMES;
+#endif
 
 static void free_snapshot(Instance *S, Snapshot *s);
 
@@ -247,13 +288,16 @@ static const char *state_name(int state)
     case ST_STEP_CANCELED: return "stepCanceled";
     case ST_TERMINATED: return "terminated";
     case ST_ERROR: return "error";
+    case ST_EVENT_MODE: return "eventMode";
+    case ST_CT_MODE: return "continuousTimeMode";
     default: return "unknown";
     }
 }
 
 static const char *kind_name(CfgKind kind)
 {
-    return kind == CFG_KIND_PARAMETER ? "parameter" : kind == CFG_KIND_INPUT ? "input" : "output";
+    return kind == CFG_KIND_PARAMETER ? "parameter" : kind == CFG_KIND_INPUT ? "input"
+           : kind == CFG_KIND_OUTPUT ? "output" : "derivative";
 }
 
 static const char *type_name(CfgType type)
@@ -400,18 +444,58 @@ static fmi2Status ensure_y(Instance *S, const char *fname)
     return fmi2OK;
 }
 
+/* The variable of value reference vr: a row of the table, or der(state i) at NV + i. */
+/* S->xdot = deriv(x, u, p, t): the derivatives of the continuous states x[0 .. NXC-1]. */
+static fmi2Status compute_xdot(Instance *S, const char *fname)
+{
+#if NXC > 0
+    int i;
+    fmi2Status st = ensure_x(S, fname);
+    if (st != fmi2OK)
+        return st;
+    if (call_fn(S, CFG_FN_DERIV, 4, S->d.x, S->d.u, S->d.p, &S->d.time, NULL, NULL, S->xdot) != 0) {
+        LOG_ERR(S, "%s: the model's derivative function failed at t = %g", fname, S->d.time);
+        return fmi2Error;
+    }
+    for (i = 0; i < NXC; i++)
+        if (!isfinite(S->xdot[i])) {
+            LOG_ERR(S, "%s: the model gave a non-finite %s at t = %.17g", fname, cfg_der_names[i],
+                    S->d.time);
+            return fmi2Error;
+        }
+#else
+    (void)S;
+    (void)fname;
+#endif
+    return fmi2OK;
+}
+
+static const CfgVariable *var_at(const Instance *S, fmi2ValueReference vr)
+{
+    if (vr < (fmi2ValueReference)NV)
+        return &cfg_vars[vr];
+#if NXC > 0
+    if (vr - (fmi2ValueReference)NV < (fmi2ValueReference)NXC)
+        return &S->ders[vr - (fmi2ValueReference)NV];
+#else
+    (void)S;
+#endif
+    return NULL;
+}
+
 static const CfgVariable *lookup(Instance *S, const char *fname, fmi2ValueReference vr, CfgType type)
 {
-    if (vr >= (fmi2ValueReference)NV) {
+    const CfgVariable *v = var_at(S, vr);
+    if (v == NULL) {
         LOG_ERR(S, "%s: unknown value reference %u", fname, (unsigned)vr);
         return NULL;
     }
-    if (cfg_vars[vr].type != type) {
-        LOG_ERR(S, "%s: variable %s (vr %u) is of type %s, not %s", fname, cfg_vars[vr].name,
-                (unsigned)vr, type_name(cfg_vars[vr].type), type_name(type));
+    if (v->type != type) {
+        LOG_ERR(S, "%s: variable %s (vr %u) is of type %s, not %s", fname, v->name,
+                (unsigned)vr, type_name(v->type), type_name(type));
         return NULL;
     }
-    return &cfg_vars[vr];
+    return v;
 }
 
 /* May v be set now? FMI 2.0 section 4.2.4, footnotes of the state table:
@@ -419,8 +503,18 @@ static const CfgVariable *lookup(Instance *S, const char *fname, fmi2ValueRefere
  * initializationMode: the same; stepComplete: tunable parameters and inputs. */
 static int settable(Instance *S, const char *fname, const CfgVariable *v)
 {
-    if (v->kind == CFG_KIND_OUTPUT) {
-        LOG_ERR(S, "%s: %s is an output and cannot be set", fname, v->name);
+    if (v->kind == CFG_KIND_OUTPUT || v->kind == CFG_KIND_DERIVATIVE) {
+        LOG_ERR(S, "%s: %s is an %s and cannot be set%s", fname, v->name,
+                v->kind == CFG_KIND_OUTPUT ? "output" : "state derivative",
+                S->me ? " (continuous states: fmi2SetContinuousStates)" : "");
+        return 0;
+    }
+    /* FMI 2.0 section 3.2.3: in continuousTimeMode only continuous inputs;
+     * tunable parameters and discrete inputs in eventMode. */
+    if (S->d.state == ST_CT_MODE &&
+        !(v->kind == CFG_KIND_INPUT && v->variability == CFG_VAR_CONTINUOUS)) {
+        LOG_ERR(S, "%s: %s %s cannot be set in continuousTimeMode (only continuous inputs; "
+                   "enter eventMode first)", fname, kind_name(v->kind), v->name);
         return 0;
     }
     if (v->kind == CFG_KIND_PARAMETER && v->variability == CFG_VAR_FIXED &&
@@ -481,6 +575,7 @@ static double get_value(Instance *S, const CfgVariable *v)
     switch (v->kind) {
     case CFG_KIND_PARAMETER: return S->d.p[v->index];
     case CFG_KIND_INPUT: return S->d.u[v->index];
+    case CFG_KIND_DERIVATIVE: return S->xdot[v->index];
     default: return S->d.y[v->index];
     }
 }
@@ -503,15 +598,21 @@ static fmi2Status prepare_get(Instance *S, const char *fname, const fmi2ValueRef
                               size_t nvr, CfgType type)
 {
     size_t i;
-    int need_y = 0;
+    int need_y = 0, need_xdot = 0;
+    fmi2Status st;
     for (i = 0; i < nvr; i++) {
         const CfgVariable *v = lookup(S, fname, vr[i], type);
         if (v == NULL)
             return fmi2Error;
         if (v->kind == CFG_KIND_OUTPUT)
             need_y = 1;
+        if (v->kind == CFG_KIND_DERIVATIVE)
+            need_xdot = 1;
     }
-    return need_y ? ensure_y(S, fname) : fmi2OK;
+    st = need_y ? ensure_y(S, fname) : fmi2OK;
+    if (st == fmi2OK && need_xdot)
+        st = compute_xdot(S, fname);
+    return st;
 }
 
 /* ------------------------------------------------ inquire platform, logging */
@@ -574,8 +675,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         why = "the allocateMemory and freeMemory callbacks are required";
     else if (instanceName == NULL || instanceName[0] == '\0')
         why = "instanceName is NULL or empty (FMI 2.0 section 2.1.5)";
-    else if (fmuType != fmi2CoSimulation)
-        why = "this FMU implements co-simulation only (fmuType must be fmi2CoSimulation)";
+    else if (fmuType != fmi2CoSimulation && !(CFG_HAS_ME && fmuType == fmi2ModelExchange))
+        why = CFG_HAS_ME ? "fmuType must be fmi2CoSimulation or fmi2ModelExchange"
+                         : "this FMU implements co-simulation only (fmuType must be fmi2CoSimulation)";
     else if (fmuGUID == NULL || strcmp(fmuGUID, CFG_GUID) != 0)
         why = "the GUID does not match the one of this binary (" CFG_GUID ")";
     if (why != NULL) {
@@ -605,6 +707,27 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     S->env = functions->componentEnvironment;
     S->logging_on = loggingOn ? 1 : 0;
     S->log_categories = LOG_ERROR | LOG_WARNING;
+    S->me = fmuType == fmi2ModelExchange;
+#if NXC > 0
+    for (i = 0; i < (size_t)NXC; i++) {
+        CfgVariable *v = &S->ders[i];
+        v->vr = (unsigned int)(NV + i);
+        v->kind = CFG_KIND_DERIVATIVE;
+        v->index = (unsigned int)i;
+        v->type = CFG_TYPE_REAL;
+        v->variability = CFG_VAR_CONTINUOUS;
+        v->start = 0.0;
+        v->min = -HUGE_VAL;
+        v->max = HUGE_VAL;
+        v->name = cfg_der_names[i];
+        if (cfg_state_vrs[i] >= (unsigned int)NV || cfg_vars[cfg_state_vrs[i]].kind != CFG_KIND_OUTPUT) {
+            LOG_ERR(S, "fmi2Instantiate: corrupt state table (state %u)", (unsigned)i);
+            S->magic = 0;
+            S->free_memory(S);
+            return NULL;
+        }
+    }
+#endif
     for (i = 0; i < (size_t)NV; i++)
         if (cfg_vars[i].vr != i || !(cfg_vars[i].min <= cfg_vars[i].max)) {
             LOG_ERR(S, "fmi2Instantiate: corrupt variable table (row %u)", (unsigned)i);
@@ -684,7 +807,8 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
         return st;
     }
     S->d.last_successful_time = S->d.time;
-    S->d.state = ST_STEP_COMPLETE;
+    /* co-simulation: stepComplete; Model Exchange: eventMode (section 3.2.3) */
+    S->d.state = S->me ? ST_EVENT_MODE : ST_STEP_COMPLETE;
     return fmi2OK;
 }
 
@@ -716,7 +840,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     if (st != fmi2OK)
         return st;
     for (i = 0; i < nvr; i++)
-        value[i] = get_value(S, &cfg_vars[vr[i]]);
+        value[i] = get_value(S, var_at(S, vr[i]));
     return fmi2OK;
 }
 
@@ -732,7 +856,7 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
     if (st != fmi2OK)
         return st;
     for (i = 0; i < nvr; i++) {
-        double v = floor(get_value(S, &cfg_vars[vr[i]]) + 0.5);
+        double v = floor(get_value(S, var_at(S, vr[i])) + 0.5);
         if (!(v >= -2147483648.0 && v <= 2147483647.0)) {
             LOG_ERR(S, "fmi2GetInteger: %s = %g does not fit an fmi2Integer",
                     cfg_vars[vr[i]].name, v);
@@ -755,7 +879,7 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
     if (st != fmi2OK)
         return st;
     for (i = 0; i < nvr; i++)
-        value[i] = get_value(S, &cfg_vars[vr[i]]) != 0.0 ? fmi2True : fmi2False;
+        value[i] = get_value(S, var_at(S, vr[i])) != 0.0 ? fmi2True : fmi2False;
     return fmi2OK;
 }
 
@@ -927,6 +1051,12 @@ static int check_data(Instance *S, const char *fname, const ModelData *d)
     }
     if (d->state <= 0 || (st & ~(unsigned int)ST_ANY) != 0 || (st & (st - 1u)) != 0) {
         LOG_ERR(S, "%s: FMU state with an invalid state-machine state %d", fname, d->state);
+        return 0;
+    }
+    if (!(st & (S->me ? ST_ME_STATES : ST_CS_STATES))) {
+        LOG_ERR(S, "%s: FMU state in state %s, which a %s instance cannot be in (a state of the "
+                   "other interface)", fname, state_name(d->state),
+                S->me ? "Model Exchange" : "co-simulation");
         return 0;
     }
     if (!all_finite(d->x, NX) || !all_finite(d->u, NU) || !all_finite(d->p, NP) ||
@@ -1222,6 +1352,92 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
 
 /* ------------------------------------------------- directional derivative */
 
+#if CFG_HAS_ME
+/* The index in x_c of the state variable of value reference vr, or -1. */
+static int state_index(fmi2ValueReference vr)
+{
+#if NXC > 0
+    int i;
+    for (i = 0; i < NXC; i++)
+        if (cfg_state_vrs[i] == vr)
+            return i;
+#else
+    (void)vr;
+#endif
+    return -1;
+}
+
+/* FMI 2.0 section 2.1.9 for Model Exchange: the unknowns are outputs and state
+ * derivatives; the knowns are inputs and continuous states (eventMode,
+ * continuousTimeMode, ...) or inputs and parameters (initializationMode,
+ * through x = init(p): the states are unknowns there, initial = calculated). */
+static fmi2Status me_directional_derivative(Instance *S, const fmi2ValueReference vUnknown_ref[],
+                                            size_t nUnknown, const fmi2ValueReference vKnown_ref[],
+                                            size_t nKnown, const fmi2Real dvKnown[],
+                                            fmi2Real dvUnknown[])
+{
+    const char *fname = "fmi2GetDirectionalDerivative";
+    int init_mode = S->d.state == ST_INIT_MODE;
+    size_t i;
+    for (i = 0; i < nUnknown; i++) {
+        const CfgVariable *v = var_at(S, vUnknown_ref[i]);
+        if (v == NULL || v->type != CFG_TYPE_REAL ||
+            (v->kind != CFG_KIND_OUTPUT && v->kind != CFG_KIND_DERIVATIVE)) {
+            LOG_ERR(S, "%s: vUnknown_ref[%u] = %u is not a Real output or state derivative", fname,
+                    (unsigned)i, (unsigned)vUnknown_ref[i]);
+            return fmi2Error;
+        }
+    }
+    memset(S->du, 0, sizeof S->du);
+    memset(S->dp, 0, sizeof S->dp);
+    memset(S->dx, 0, sizeof S->dx);
+    for (i = 0; i < nKnown; i++) {
+        fmi2ValueReference vr = vKnown_ref[i];
+        const CfgVariable *v = var_at(S, vr);
+        int xi = state_index(vr);
+        int ok = v != NULL && v->type == CFG_TYPE_REAL &&
+                 (v->kind == CFG_KIND_INPUT || (!init_mode && xi >= 0) ||
+                  (init_mode && v->kind == CFG_KIND_PARAMETER));
+        if (!ok) {
+            LOG_ERR(S, "%s: vKnown_ref[%u] = %u is not a Real input or %s", fname, (unsigned)i,
+                    (unsigned)vr, init_mode ? "parameter (initializationMode)" : "continuous state");
+            return fmi2Error;
+        }
+        if (!isfinite(dvKnown[i])) {
+            LOG_ERR(S, "%s: dvKnown[%u] is not finite", fname, (unsigned)i);
+            return fmi2Error;
+        }
+        if (v->kind == CFG_KIND_INPUT)
+            S->du[v->index] += dvKnown[i];
+        else if (v->kind == CFG_KIND_PARAMETER)
+            S->dp[v->index] += dvKnown[i];
+        else
+            S->dx[xi] += dvKnown[i];
+    }
+    if (nUnknown == 0)
+        return fmi2OK;
+    if (!init_mode && ensure_x(S, fname) != fmi2OK)
+        return fmi2Error;
+    if (init_mode ? call_fn(S, CFG_FN_ME_DDER0, 6, S->d.x, S->d.u, S->d.p, &S->d.time, S->du, S->dp,
+                            S->dz) != 0
+                  : call_fn(S, CFG_FN_ME_DDER, 6, S->d.x, S->d.u, S->d.p, &S->d.time, S->dx, S->du,
+                            S->dz) != 0) {
+        LOG_ERR(S, "%s: the model's derivative function failed", fname);
+        return fmi2Error;
+    }
+    for (i = 0; i < nUnknown; i++) {
+        const CfgVariable *v = var_at(S, vUnknown_ref[i]);
+        double d = S->dz[v->kind == CFG_KIND_DERIVATIVE ? v->index : NXC + v->index];
+        if (!isfinite(d)) {
+            LOG_ERR(S, "%s: non-finite derivative of %s", fname, v->name);
+            return fmi2Error;
+        }
+        dvUnknown[i] = d;
+    }
+    return fmi2OK;
+}
+#endif
+
 /* FMI 2.0 section 2.1.9 for co-simulation: the unknowns are outputs; the
  * knowns are inputs. In initialization mode (section 2.2.8, InitialUnknowns)
  * the knowns are inputs and variables with initial = "exact", here the
@@ -1240,6 +1456,11 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
     NEED(dvUnknown, nUnknown, fname, "dvUnknown");
     NEED(vKnown_ref, nKnown, fname, "vKnown_ref");
     NEED(dvKnown, nKnown, fname, "dvKnown");
+#if CFG_HAS_ME
+    if (S->me)
+        return me_directional_derivative(S, vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown,
+                                         dvUnknown);
+#endif
     init_mode = S->d.state == ST_INIT_MODE;
     for (i = 0; i < nUnknown; i++) {
         fmi2ValueReference vr = vUnknown_ref[i];
@@ -1443,4 +1664,181 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
     NEED(value, 1, "fmi2GetStringStatus", "value");
     LOG_ERR(S, "fmi2GetStringStatus: status kind %d not available", (int)s);
     return fmi2Discard;
+}
+
+/* ------------------------------------------------------- Model Exchange */
+
+/* A Model Exchange function on a co-simulation instance: refused. */
+#define ME_ONLY(fname)                                                                      \
+    do {                                                                                    \
+        if (!S->me) {                                                                       \
+            LOG_ERR(S, "%s: a Model Exchange function, and this instance is co-simulation "  \
+                       "(fmi2Instantiate with fmi2ModelExchange)", fname);                 \
+            return fmi2Error;                                                               \
+        }                                                                                   \
+    } while (0)
+
+/* The number of elements an array argument must have. */
+#define NEED_SIZE(n, want, fname, what)                                                     \
+    do {                                                                                    \
+        if ((size_t)(n) != (size_t)(want)) {                                                \
+            LOG_ERR(S, "%s: %s = %u, this FMU has %u", fname, what, (unsigned)(n),          \
+                    (unsigned)(want));                                                      \
+            return fmi2Error;                                                               \
+        }                                                                                   \
+    } while (0)
+
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time)
+{
+    BEGIN("fmi2SetTime", MASK_SetTime);
+    ME_ONLY("fmi2SetTime");
+    if (!isfinite(time)) {
+        LOG_ERR(S, "fmi2SetTime: time %g is not finite", time);
+        return fmi2Error;
+    }
+    if (time < S->d.start_time) {
+        LOG_ERR(S, "fmi2SetTime: time %.17g is before the start time %.17g", time, S->d.start_time);
+        return fmi2Error;
+    }
+    S->d.time = time;
+    S->d.y_valid = 0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx)
+{
+    size_t i;
+    BEGIN("fmi2SetContinuousStates", MASK_SetContinuousStates);
+    ME_ONLY("fmi2SetContinuousStates");
+    NEED_SIZE(nx, NXC, "fmi2SetContinuousStates", "nx");
+    NEED(x, nx, "fmi2SetContinuousStates", "x");
+    for (i = 0; i < nx; i++)
+        if (!isfinite(x[i])) {
+            LOG_ERR(S, "fmi2SetContinuousStates: x[%u] = %g is not finite (nothing set)", (unsigned)i,
+                    x[i]);
+            return fmi2Error;
+        }
+    for (i = 0; i < nx; i++)
+        S->d.x[i] = x[i];
+    S->d.y_valid = 0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx)
+{
+    size_t i;
+    fmi2Status st;
+    BEGIN("fmi2GetDerivatives", MASK_GetDerivatives);
+    ME_ONLY("fmi2GetDerivatives");
+    NEED_SIZE(nx, NXC, "fmi2GetDerivatives", "nx");
+    NEED(derivatives, nx, "fmi2GetDerivatives", "derivatives");
+    st = compute_xdot(S, "fmi2GetDerivatives");
+    if (st != fmi2OK)
+        return st;
+    for (i = 0; i < nx; i++)
+        derivatives[i] = S->xdot[i];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni)
+{
+    BEGIN("fmi2GetEventIndicators", MASK_GetEventIndicators);
+    ME_ONLY("fmi2GetEventIndicators");
+    (void)eventIndicators;
+    /* numberOfEventIndicators = 0: the right-hand side is continuous in x
+     * (the unilateral contact's max(0, f) included), so no state events. */
+    NEED_SIZE(ni, NZ, "fmi2GetEventIndicators", "ni");
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx)
+{
+    size_t i;
+    BEGIN("fmi2GetContinuousStates", MASK_GetContinuousStates);
+    ME_ONLY("fmi2GetContinuousStates");
+    NEED_SIZE(nx, NXC, "fmi2GetContinuousStates", "nx");
+    NEED(x, nx, "fmi2GetContinuousStates", "x");
+    if (ensure_x(S, "fmi2GetContinuousStates") != fmi2OK)
+        return fmi2Error;
+    for (i = 0; i < nx; i++)
+        x[i] = S->d.x[i];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx)
+{
+    size_t i;
+    BEGIN("fmi2GetNominalsOfContinuousStates", MASK_GetNominals);
+    ME_ONLY("fmi2GetNominalsOfContinuousStates");
+    NEED_SIZE(nx, NXC, "fmi2GetNominalsOfContinuousStates", "nx");
+    NEED(x_nominal, nx, "fmi2GetNominalsOfContinuousStates", "x_nominal");
+    for (i = 0; i < nx; i++)
+        x_nominal[i] = 1.0; /* angles (rad) and velocities (rad/s) of order one */
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterEventMode(fmi2Component c)
+{
+    BEGIN("fmi2EnterEventMode", MASK_EnterEventMode);
+    ME_ONLY("fmi2EnterEventMode");
+    S->d.state = ST_EVENT_MODE;
+    return fmi2OK;
+}
+
+/* The discrete states x[NXC ..] become update(x, u, p, t)[NXC ..] (the plants:
+ * the torque held for the outputs that use "the torque of the last step"). One
+ * pass settles them: newDiscreteStatesNeeded is always false; no time events. */
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo)
+{
+    BEGIN("fmi2NewDiscreteStates", MASK_NewDiscreteStates);
+    ME_ONLY("fmi2NewDiscreteStates");
+    NEED(eventInfo, 1, "fmi2NewDiscreteStates", "eventInfo");
+#if CFG_HAS_ME
+    if (NX > NXC) {
+        int i;
+        if (ensure_x(S, "fmi2NewDiscreteStates") != fmi2OK)
+            return fmi2Error;
+        if (call_fn(S, CFG_FN_UPDATE, 4, S->d.x, S->d.u, S->d.p, &S->d.time, NULL, NULL, S->x_b) != 0) {
+            LOG_ERR(S, "fmi2NewDiscreteStates: the model's update function failed at t = %g", S->d.time);
+            return fmi2Error;
+        }
+        for (i = NXC; i < NX; i++)
+            if (!isfinite(S->x_b[i])) {
+                LOG_ERR(S, "fmi2NewDiscreteStates: the model gave a non-finite discrete state at "
+                           "t = %.17g (nothing changed)", S->d.time);
+                return fmi2Error;
+            }
+        for (i = NXC; i < NX; i++)
+            S->d.x[i] = S->x_b[i];
+        S->d.y_valid = 0;
+    }
+#endif
+    eventInfo->newDiscreteStatesNeeded = fmi2False;
+    eventInfo->terminateSimulation = fmi2False;
+    eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
+    eventInfo->valuesOfContinuousStatesChanged = fmi2False;
+    eventInfo->nextEventTimeDefined = fmi2False;
+    eventInfo->nextEventTime = 0.0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c)
+{
+    BEGIN("fmi2EnterContinuousTimeMode", MASK_EnterContinuousTimeMode);
+    ME_ONLY("fmi2EnterContinuousTimeMode");
+    S->d.state = ST_CT_MODE;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation)
+{
+    BEGIN("fmi2CompletedIntegratorStep", MASK_CompletedIntegratorStep);
+    ME_ONLY("fmi2CompletedIntegratorStep");
+    (void)noSetFMUStatePriorToCurrentPoint; /* states are cheap copies; nothing to drop */
+    NEED(enterEventMode, 1, "fmi2CompletedIntegratorStep", "enterEventMode");
+    NEED(terminateSimulation, 1, "fmi2CompletedIntegratorStep", "terminateSimulation");
+    *enterEventMode = fmi2False;  /* no step events */
+    *terminateSimulation = fmi2False;
+    return fmi2OK;
 }

@@ -13,11 +13,14 @@
 #ifndef RNSFMU_FMI2_WRAPPER_H
 #define RNSFMU_FMI2_WRAPPER_H
 
-/* Where a variable lives: p (parameters), u (inputs) or y (outputs). */
+/* Where a variable lives: p (parameters), u (inputs) or y (outputs); the
+ * Model Exchange derivatives der(x_c[i]) (dx_c/dt, index i) are not rows of
+ * model_config.h's table: fmi2_wrapper.c describes them with this kind. */
 typedef enum {
     CFG_KIND_PARAMETER = 0,
     CFG_KIND_INPUT = 1,
-    CFG_KIND_OUTPUT = 2
+    CFG_KIND_OUTPUT = 2,
+    CFG_KIND_DERIVATIVE = 3
 } CfgKind;
 
 /* FMI 2.0 base type of the variable. All values travel as doubles inside. */

@@ -27,6 +27,20 @@ Choices dictated by FMI 2.0 (section numbers of the 2.0.x specification):
   ``build.sha256`` of the build's inputs, neither sees it; a cached build keeps
   the date of the build that made it (the last time its content changed).
 
+Model Exchange (``spec.model_exchange``; FMI 2.0 section 3, one binary for both interfaces):
+
+* ``<ModelExchange>`` before ``<CoSimulation>`` (the schema's order), the same modelIdentifier;
+  ``numberOfEventIndicators="0"``;
+* the continuous states are outputs (``spec.state_variables``); each has a local
+  ``der(<state>)`` (``derivative`` = the state's index), after every other variable
+  (codegen.derivative_rows);
+* one ``<ModelStructure>`` serves both interfaces: the Knowns of ``<Outputs>`` and
+  ``<Derivatives>`` are the inputs and the continuous states (FMI 2.0 section 2.2.8), from
+  the sparsity of ``output`` and ``derivatives`` w.r.t. u and x_c (an output that is a state
+  depends on itself); the discrete states x_d are internal, no Known. ``<InitialUnknowns>``
+  lists the outputs (states among them) and the derivatives, with dependencies on the inputs
+  and the parameters through ``x = init(p)``.
+
 ``build_description`` writes ``sources/buildDescription.xml`` (the FMI 3.0 layout,
 which FMI 2.0.4 adopts for FMI 2.0 source FMUs; checked against fmpy's copy of
 fmi3BuildDescription.xsd in the tests).
@@ -39,7 +53,7 @@ import xml.etree.ElementTree as ET
 
 import casadi as ca
 
-from .codegen import Row, enumerations
+from .codegen import Row, derivative_rows, enumerations
 from .spec import FmuSpec
 from .units import base_unit_attributes
 
@@ -86,6 +100,36 @@ def dependencies(spec: FmuSpec) -> tuple[dict[int, set[int]], dict[int, set[int]
     return run, init
 
 
+def me_dependencies(spec: FmuSpec, table: list[Row]) -> tuple[dict, dict, dict, dict]:
+    """Model Exchange: (Outputs, Derivatives, InitialUnknowns of outputs, of derivatives) dependencies,
+    each {index in y or x_c -> 1-based ScalarVariable indices}. Knowns: u and x_c (x_c[i] is the
+    variable of spec.state_variables[i]); in initialization, u and p through x = init(p)."""
+    from .codegen import state_rows
+    np_, nu, nx, nxc = len(spec.parameters), len(spec.inputs), spec.n_states, spec.n_cstates
+    state_index = [r.vr + 1 for r in state_rows(spec, table)]
+    x, u, p, t = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", np_), ca.MX.sym("t")
+    xdot = (lambda xx: spec.derivatives(xx, u, p, t)) if spec.derivatives is not None else (lambda xx: ca.MX(0, 1))
+    y = spec.output(x, u, p, t)
+
+    def deps(e, knowns) -> dict[int, set[int]]:
+        out: dict[int, set[int]] = {}
+        for var, cols in knowns:
+            if var.numel() == 0 or e.numel() == 0:
+                continue
+            sp = ca.jacobian_sparsity(e, var)
+            rows, cs = sp.get_triplet()
+            for r, c in zip(rows, cs):
+                if c < len(cols):
+                    out.setdefault(r, set()).add(cols[c])
+        return out
+
+    run_knowns = [(x, state_index), (u, [np_ + k + 1 for k in range(nu)])]
+    x0 = spec.init(p)
+    init_knowns = [(u, [np_ + k + 1 for k in range(nu)]), (p, [k + 1 for k in range(np_)])]
+    return (deps(y, run_knowns), deps(xdot(x), run_knowns),
+            deps(spec.output(x0, u, p, t), init_knowns), deps(xdot(x0), init_knowns))
+
+
 def generation_date(now: datetime.datetime | None = None) -> str:
     """xs:dateTime of now in UTC, seconds resolution; SOURCE_DATE_EPOCH (an integer) wins when set."""
     epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
@@ -109,8 +153,25 @@ def model_description(spec: FmuSpec, table: list[Row], guid: str, source_files: 
     if generation_date_and_time:
         attrs["generationDateAndTime"] = generation_date_and_time
     attrs["variableNamingConvention"] = "structured"
+    me = spec.model_exchange
+    if me:
+        attrs["numberOfEventIndicators"] = "0"
     root = ET.Element("fmiModelDescription", attrs)
     enums = enumerations(spec)
+    if me:
+        mex = ET.SubElement(root, "ModelExchange", {
+            "modelIdentifier": mid,
+            "needsExecutionTool": "false",
+            "completedIntegratorStepNotNeeded": "true",   # fmi2CompletedIntegratorStep does nothing
+            "canBeInstantiatedOnlyOncePerProcess": "false",
+            "canNotUseMemoryManagementFunctions": "false",
+            "canGetAndSetFMUstate": "true",
+            "canSerializeFMUstate": "true",
+            "providesDirectionalDerivative": "true",
+        })
+        files = ET.SubElement(mex, "SourceFiles")
+        for f in source_files:
+            ET.SubElement(files, "File", {"name": f})
     cs = ET.SubElement(root, "CoSimulation", {
         "modelIdentifier": mid,
         "needsExecutionTool": "false",
@@ -128,7 +189,8 @@ def model_description(spec: FmuSpec, table: list[Row], guid: str, source_files: 
     for f in source_files:
         ET.SubElement(files, "File", {"name": f})
 
-    units = sorted({r.var.unit for r in table if r.var.type == "Real" and r.var.unit})
+    ders = derivative_rows(spec, table)
+    units = sorted({r.var.unit for r in table + ders if r.var.type == "Real" and r.var.unit})
     for r in table:
         if r.var.type != "Real" and r.var.unit not in ("", "1"):
             raise ValueError(f"{r.var.name}: only Real variables have a unit in FMI 2.0 "
@@ -181,10 +243,35 @@ def model_description(spec: FmuSpec, table: list[Row], guid: str, source_files: 
             if v.max is not None:
                 t_attrs["max"] = _num(v.max, v.type)
         ET.SubElement(sv, element, t_attrs)
+    states = {r.var.name: r.vr + 1 for r in table if r.var.name in spec.state_variables}
+    for r, name in zip(ders, spec.state_variables):
+        sv = ET.SubElement(mv, "ScalarVariable", {"name": r.var.name, "valueReference": str(r.vr),
+                                                  "description": r.var.description, "causality": "local",
+                                                  "variability": "continuous", "initial": "calculated"})
+        ET.SubElement(sv, "Real", {"unit": r.var.unit, "derivative": str(states[name])})
 
-    run, init = dependencies(spec)
     ms = ET.SubElement(root, "ModelStructure")
     outs = [r for r in table if r.kind == "output"]
+    if me:
+        run, dr, init, dinit = me_dependencies(spec, table)
+
+        def unknowns(parent, rows_, deps_):
+            el = ET.SubElement(ms, parent)
+            for r in rows_:
+                ET.SubElement(el, "Unknown", {"index": str(r.vr + 1),
+                                              "dependencies": " ".join(map(str, sorted(deps_.get(r.index, ()))))})
+        if outs:
+            unknowns("Outputs", outs, run)
+        if ders:
+            unknowns("Derivatives", ders, dr)
+        if outs or ders:
+            iu = ET.SubElement(ms, "InitialUnknowns")
+            for r, deps_ in [(r, init) for r in outs] + [(r, dinit) for r in ders]:
+                ET.SubElement(iu, "Unknown", {"index": str(r.vr + 1),
+                                              "dependencies": " ".join(map(str, sorted(deps_.get(r.index, ()))))})
+        ET.indent(root, space="  ")
+        return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    run, init = dependencies(spec)
     if outs:
         o = ET.SubElement(ms, "Outputs")
         for r in outs:
@@ -208,7 +295,8 @@ def build_description(spec: FmuSpec, source_files: list[str]) -> str:
     root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
     bc = ET.SubElement(root, "BuildConfiguration", {
         "modelIdentifier": mid,
-        "description": "The FMI 2.0 co-simulation FMU from its C sources (no platform-specific code; "
+        "description": ("The FMI 2.0 co-simulation and Model Exchange FMU" if spec.model_exchange else
+                        "The FMI 2.0 co-simulation FMU") + " from its C sources (no platform-specific code; "
                        "link with the C math library)"})
     fs = ET.SubElement(bc, "SourceFileSet", {"language": "C99"})
     for f in source_files:

@@ -57,6 +57,25 @@ def plant_init(n: int, nq: int, n_params: int) -> ca.Function:
     return ca.Function("plant_init", [p], [ca.vertcat(p[nq:nq + 2 * n], ca.DM.zeros(n))], ["p"], ["x0"])
 
 
+def plant_model_exchange(n: int, nq: int, n_params: int, ode: ca.Function) -> dict:
+    """The Model Exchange part of a plant spec (FmuSpec fields).
+
+    x = [theta; theta_dot; tau_held]: x_c = [theta; theta_dot] (the outputs theta[k], theta_dot[k]) with
+    d x_c/dt = ode(x_c, tau, q), the forward dynamics the RK4 step integrates, under the torque input as it is
+    now; tau_held is a discrete state, the torque at the last event (fmi2NewDiscreteStates: tau_held = tau), for
+    the outputs of "the torque of the last step" (base_force_*), as in co-simulation, where it is the torque
+    of the last doStep. So no output depends on the torque input directly, in either interface."""
+    x, u, p, t = ca.SX.sym("x", 3 * n), ca.SX.sym("u", n), ca.SX.sym("p", n_params), ca.SX.sym("t")
+    q = p[:nq]
+    derivatives = ca.Function("plant_derivatives", [x, u, p, t], [ode(x[:2 * n], u, q)], ["x", "u", "p", "t"],
+                              ["xdot"])
+    event_update = ca.Function("plant_event_update", [x, u, p, t], [ca.vertcat(x[:2 * n], u)],
+                               ["x", "u", "p", "t"], ["x_next"])
+    names = tuple(f"theta[{k}]" for k in range(1, n + 1)) + tuple(f"theta_dot[{k}]" for k in range(1, n + 1))
+    return {"model_exchange": True, "derivatives": derivatives, "event_update": event_update,
+            "state_variables": names}
+
+
 def plant_spec(plant: PlantSystem | None = None, model_identifier="rnsfmu_plant") -> FmuSpec:
     """The arm in contact with the surface; internal RK4 with substeps of at most ``substep``."""
     plant = plant or PlantSystem(paper_arm())
@@ -85,7 +104,8 @@ def plant_spec(plant: PlantSystem | None = None, model_identifier="rnsfmu_plant"
     output = ca.Function("plant_output", [x, u, p, t], [ca.vertcat(*y)], ["x", "u", "p", "t"], ["y"])
     return FmuSpec(model_identifier, "Planar 3R arm in contact with a circular surface (bilateral or unilateral "
                    "spring/damper along the normal), fixed-step RK4", params, inputs, outputs, 3 * n,
-                   init, step, output, substep_parameter="substep")
+                   init, step, output, substep_parameter="substep",
+                   **plant_model_exchange(n, nq, len(params), f["ode"]))
 
 
 CONTROLLER_TUNABLE = ("kp", "kd", "kf", "k_null", "k_rl", "fb_mode", "printed_33", "dyn_consistent",
@@ -136,7 +156,8 @@ def controller_spec(kind: str, plant: PlantSystem | None = None, model_identifie
     output = ca.Function(f"{kind}_output", [x, u, p, t], [y], ["x", "u", "p", "t"], ["y"])
     title = {"rns": "Reaction null-space motion/force controller RNS-C (Nenchev, Okawa, Sone 2015, (32)-(33))",
              "os": "Operational-space motion/force controller OS-C ((5)-(6))"}[kind]
-    return FmuSpec(name, title, params, inputs, outputs, 0, init, step, output)
+    # Model Exchange: an algebraic block (no states; the outputs are functions of the inputs)
+    return FmuSpec(name, title, params, inputs, outputs, 0, init, step, output, model_exchange=True)
 
 
 def trajectory_spec(n_waypoints: int = 3, model_identifier="rnsfmu_trajectory") -> FmuSpec:
@@ -154,7 +175,8 @@ def trajectory_spec(n_waypoints: int = 3, model_identifier="rnsfmu_trajectory") 
     step = ca.Function("traj_step", [x, u, p, t, h], [x], ["x", "u", "p", "t", "h"], ["x_next"])
     output = ca.Function("traj_output", [x, u, p, t], [ca.vertcat(*traj(t, p))], ["x", "u", "p", "t"], ["y"])
     return FmuSpec(model_identifier, f"Reference of the studies: quintic arc-angle splines through {n_waypoints} "
-                   "waypoints and a quintic force ramp", params, [], outputs, 0, init, step, output)
+                   "waypoints and a quintic force ramp", params, [], outputs, 0, init, step, output,
+                   model_exchange=True)
 
 
 def all_specs() -> list[FmuSpec]:

@@ -16,6 +16,23 @@ Semantics of one co-simulation step from t to t + H (the wrapper implements them
 
 x, u, p and y are dense column vectors (``p`` in the order of ``parameters``, ``u`` of
 ``inputs``, ``y`` of ``outputs``). Integer and Boolean variables travel as doubles.
+
+Model Exchange (``model_exchange=True``; the same binary then offers both interfaces, FMI 2.0
+section 3). The state splits as x = [x_c; x_d]: the first ``n_cstates`` entries are the
+continuous-time states, handed to the importer's solver, the rest are discrete states held
+between events. Then
+
+* ``derivatives(x, u, p, t) -> dx_c/dt``  (n_cstates entries; None when n_cstates = 0);
+* ``event_update(x, u, p, t) -> x``      the state after an event (fmi2NewDiscreteStates): the
+  wrapper takes its entries n_cstates.. as the new x_d (None: x_d never changes);
+* ``state_variables``                     the names of the outputs that equal x_c, in order (each
+  gets a local ``der(name)`` variable, the ModelStructure's Derivatives);
+* the outputs are ``output(x, u, p, t)``, the same function as in co-simulation, and
+  ``init(p)`` gives x_c and x_d at initialization.
+
+The continuous states of co-simulation and of Model Exchange are the same numbers: in
+co-simulation ``step`` integrates x_c over a substep with u held, and ``derivatives`` is the
+right-hand side of that integration.
 """
 from __future__ import annotations
 
@@ -49,3 +66,13 @@ class FmuSpec:
     output: ca.Function
     substep_parameter: str | None = None
     extra: dict = field(default_factory=dict)
+    # Model Exchange (see the module docstring); model_exchange=False: co-simulation only
+    model_exchange: bool = False
+    derivatives: ca.Function | None = None
+    event_update: ca.Function | None = None
+    state_variables: tuple[str, ...] = ()
+
+    @property
+    def n_cstates(self) -> int:
+        """Number of continuous-time states (Model Exchange); 0 without derivatives."""
+        return int(self.derivatives.numel_out(0)) if self.derivatives is not None else 0

@@ -129,7 +129,7 @@ def test_binary_format_exports_and_dependencies(traj, platform):
     for s in b.slices:
         assert s.kind == "shared"
         fmi = sorted(e for e in s.exports if e.startswith("fmi2"))
-        assert fmi == sorted(builder.FMI2_CS_FUNCTIONS), (s.arch, fmi)
+        assert fmi == sorted(builder.FMI2_FUNCTIONS), (s.arch, fmi)
         assert set(s.exports) - set(fmi) <= builder._LINKER_SYMBOLS[fmt]
         assert s.libraries and all(builder._ALLOWED_LIBRARIES[fmt](n) for n in s.libraries), s.libraries
         if fmt == "macho":
