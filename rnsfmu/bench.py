@@ -356,6 +356,10 @@ def _libcosim_bare(ssp_path):
 
 
 def _study_rows(ssp_path, repeats, engines):
+    from .ssp.cosim import LIBCOSIM_MISSING, have_libcosim
+    if not have_libcosim() and any(e.startswith("libcosim") for e in engines):
+        print(f"bench: the libcosim rows are left out ({LIBCOSIM_MISSING})", file=sys.stderr)
+        engines = [e for e in engines if not e.startswith("libcosim")]
     rows = {}
     for engine in engines:
         cmd = [sys.executable, "-c", STUDY_CHILD, engine, str(ssp_path)]

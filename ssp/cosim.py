@@ -59,9 +59,21 @@ def to_ns(seconds: float, what: str) -> int:
     return ns
 
 
+LIBCOSIM_MISSING = ("libcosim runs need the libcosimpy package, which is not installed: "
+                    "pip install 'rnsfmu[libcosim]'")
+
+
+def have_libcosim() -> bool:
+    """Whether libcosimpy (libcosim's Python binding, the extra ``rnsfmu[libcosim]``) is installed."""
+    import importlib.util
+    return importlib.util.find_spec("libcosimpy") is not None
+
+
 def simulate_libcosim(path, step=None, stop=None, progress=False, timeout: float = 600.0) -> RawResult:
     """Run the archive on libcosim (Jacobi); the same RawResult as :func:`rnsfmu.ssp.runner.simulate`."""
     del progress  # libcosim runs in one call
+    if not have_libcosim():
+        raise SSPError(LIBCOSIM_MISSING)
     path = Path(path).resolve()
     if not path.is_file():
         raise SSPError(f"{path}: no such file")
