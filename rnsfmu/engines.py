@@ -50,6 +50,9 @@ def _is_ssp(x) -> bool:
 
 def fmu_specs(scenario) -> list:
     """The FmuSpecs of the FMUs the scenario's system needs (planar: the four of the paper's arm)."""
+    if scenario.family == "flex":
+        from .fmu.flex_models import flex_specs
+        return flex_specs()
     if scenario.family == "spatial":
         from .fmu.spatial_models import arm_specs
         from .plant.arms import arm_description, resolve_arm
@@ -135,6 +138,9 @@ def build_fmus(scenario, fmu_dir, progress=None) -> Path:
 
 def pack(scenario, fmu_dir, out_dir) -> Path:
     """``out_dir/<scenario>.ssp`` of a resolved scenario, from the FMUs in ``fmu_dir``."""
+    if scenario.family == "flex":
+        from .flex_system import build_flex_ssp
+        return build_flex_ssp(scenario, fmu_dir, out_dir)
     if scenario.family == "spatial":
         from .spatial_system import build_spatial_ssp
         return build_spatial_ssp(scenario, fmu_dir, out_dir)
@@ -192,6 +198,10 @@ def to_table(raw, scenario=None):
         from .spatial_system import table
         arm = scenario.arm if scenario is not None else _arm_of(raw)
         return table(raw, arm)
+    from .flex_system import is_flex
+    if is_flex(raw):
+        from .flex_system import table as flex_table
+        return flex_table(raw)
     from .planar_system import table
     return table(raw)
 
@@ -264,6 +274,8 @@ def run_reference(scenario, out_dir=None, delay=None, progress=True, **unused):
     del out_dir, unused
     if scenario.family == "spatial":
         from .spatial_study import simulate
+    elif scenario.family == "flex":
+        from .flex_study import simulate
     else:
         from .refsim import simulate
     return simulate(scenario, delay=delay, progress=progress)
@@ -274,6 +286,9 @@ def metrics(table, scenario=None) -> dict[str, float]:
     if scenario is not None and scenario.family == "spatial":
         from .spatial_study import compute_metrics
         return compute_metrics(table, scenario)
+    if scenario is not None and scenario.family == "flex":
+        from .flex_study import compute_metrics as flex_metrics
+        return flex_metrics(table, scenario)
     from .metrics import compute_metrics
     if scenario is None:
         return compute_metrics(table)

@@ -7,6 +7,8 @@
   the world frame exactly in closed loop when the contact force is the reference one (w = w_ref);
 * the engines agree (reference, fmpy, libcosim) on flex-rns.
 """
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -313,3 +315,52 @@ def test_floating_model_tends_to_the_fixed_law_for_a_heavy_base(kind):
     else:
         assert gaps[0] > 1e-3                      # the floating chain's law differs at 1e3 kg (4e-3)
         assert gaps[1] < 1e-4 and gaps[1] < 2e-2 * gaps[0]    # ~ 1/m0
+
+
+# ---------------------------------------------------------------------------------------------- the engines
+
+@pytest.fixture(scope="module")
+def flex_fmus():
+    """The flexible-base study's FMUs, built (linux64) into build/fmus unless up to date."""
+    from conftest import FMU_DIR
+    from rnsfmu.fmu.builder import build_fmu
+    from rnsfmu.fmu.flex_models import flex_specs
+    return {s.model_identifier: build_fmu(s, FMU_DIR, platforms=["linux64"]) for s in flex_specs()}
+
+
+@pytest.fixture(scope="module")
+def flex_ssp(flex_fmus, tmp_path_factory):
+    from rnsfmu.flex_system import build_flex_ssp
+    from rnsfmu.scenarios import load_scenario
+    fmu_dir = Path(next(iter(flex_fmus.values()))).parent
+    d = tmp_path_factory.mktemp("flex_ssp")
+    return {name: build_flex_ssp(load_scenario(name), fmu_dir, d) for name in ("flex-rns-damp", "flex-os")}
+
+
+@pytest.mark.parametrize("name", ["flex-rns-damp", "flex-os"])
+def test_engines_agree(flex_ssp, name):
+    """fmpy (Gauss-Seidel) equals the reference, libcosim (Jacobi) the reference with the one-sample delay, every
+    column to 1e-9 of max(1, |column|) (tests/test_ssp.py's rule), the base's signals included."""
+    from test_ssp import assert_agrees
+    from rnsfmu.engines import run_ssp, run_ssp_libcosim
+    from rnsfmu.flex_study import FLEX_COLUMNS, simulate
+    from rnsfmu.scenarios import load_scenario
+    s = load_scenario(name)
+    ref, ref_delay = simulate(s, progress=False), simulate(s, delay=True, progress=False)
+    assert set(FLEX_COLUMNS) <= set(ref.columns)
+    assert np.max(np.abs(ref["base_x"])) > 1e-5         # the base does move
+    assert_agrees(run_ssp(flex_ssp[name], "gauss-seidel"), ref, f"{name} fmpy gauss-seidel")
+    assert_agrees(run_ssp_libcosim(flex_ssp[name]), ref_delay, f"{name} libcosim")
+
+
+def test_rnsfmu_run_flex_scenario(flex_fmus, tmp_path):
+    """`rnsfmu run flex-rns` on each engine writes the figures, the world-frame and vibration ones included."""
+    import json
+    from rnsfmu import cli
+    for engine in ("reference", "fmpy", "libcosim"):
+        out = tmp_path / engine
+        assert cli.main(["run", "flex-rns", "--engine", engine, "--out", str(out), "--no-progress"]) == 0
+        m = json.loads((out / "flex-rns.json").read_text())
+        assert m["max_world_tangential_error"] < 1e-4 and m["peak_base_displacement"] > 1e-4
+        meta = json.loads((out / "flex-rns.meta.json").read_text())
+        assert meta["provenance"]["family"] == "flex"

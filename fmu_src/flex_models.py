@@ -1,0 +1,132 @@
+"""The flexible-base study's FMUs (issue 13) as FmuSpec data: the plant on the flexible base and the two laws.
+
+* ``rnsfmu_flex_plant``: ``plant.flexbase.FlexBasePlant`` (internal RK4, substeps of at most ``substep``);
+  the outputs of ``rnsfmu_plant`` (``ee_*`` the EE in the world frame, ``base_force_*`` the force of the base
+  on link 1 under the torque of the last step, ``kinetic_energy`` the whole system's) and ``base_x/_z``,
+  ``base_v_x/_z``, ``spring_force_x/_z`` (the springs' and dampers' force on the base: the measured F_B),
+  ``base_energy``. The base starts at rest at its springs' rest position.
+* ``rnsfmu_rns_flex_controller``, ``rnsfmu_os_flex_controller``: ``controller.flex.FlexController``, the
+  inputs of ``rnsfmu_<kind>_controller`` and ``base_x/_z``, ``base_v_x/_z`` (measured base position,
+  velocity); ``base_force_*`` is the measured force of the world on the base (connect ``spring_force_*``).
+The reference generator is the planar study's ``rnsfmu_trajectory``. Only arranging, no math here.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..controller.flex import FlexController
+from ..plant import paper_arm
+from ..plant.flexbase import FlexBasePlant
+from .models import CONTROLLER_TUNABLE, _joint_vars, _param_vars, _plane_vars, state_parameters, trajectory_spec
+from .spec import FmuSpec, Variable
+
+FLEX_TUNABLE = CONTROLLER_TUNABLE + ("base_model", "k_bd", "base_damping_target", "bd_mode")
+PLANT_ID = "rnsfmu_flex_plant"
+
+
+def controller_id(kind: str) -> str:
+    return f"rnsfmu_{kind}_flex_controller"
+
+
+def flex_plant_spec(plant: FlexBasePlant | None = None, model_identifier=PLANT_ID) -> FmuSpec:
+    plant = plant or FlexBasePlant(paper_arm())
+    n, nb, axes = plant.n, plant.nb, ["xyz"[a] for a in plant.desc.plane]
+    f = plant.functions()
+    q0 = plant.desc.q0 if plant.desc.q0 is not None else np.zeros(n)
+    params = _param_vars(plant.params) + state_parameters(n, q0)
+    inputs = _joint_vars("tau", n, "joint torque", "N.m")
+    outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
+               + _plane_vars("ee", axes, "EE position (world frame)", "m")
+               + _plane_vars("ee_v", axes, "EE velocity (world frame)", "m/s")
+               + [Variable("f_normal", 0.0, "N", "normal contact force (K delta + D delta_dot)")]
+               + _plane_vars("f_contact", axes, "contact force on the EE", "N")
+               + _plane_vars("base_force", axes, "force of the base on link 1 under the torque of the last step", "N")
+               + [Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm and the base"),
+                  Variable("penetration", 0.0, "m", "penetration delta of the EE into the surface")]
+               + _plane_vars("base", axes, "base displacement from its springs' rest position", "m")
+               + _plane_vars("base_v", axes, "base velocity", "m/s")
+               + _plane_vars("spring_force", axes, "force of the springs and dampers on the base (F_B)", "N")
+               + [Variable("base_energy", 0.0, "J", "1/2 m_b |V_B|^2 + 1/2 K_b |p_B|^2")])
+    nq, nx = plant.nq, plant.nx
+    x = ca.SX.sym("x", nx + n)          # [p_B; theta; V_B; theta_dot; tau held over the last step]
+    u = ca.SX.sym("u", n)
+    p = ca.SX.sym("p", len(params))
+    t, h = ca.SX.sym("t"), ca.SX.sym("h")
+    q = p[:nq]
+    theta0, theta_dot0 = p[nq:nq + n], p[nq + n:nq + 2 * n]
+    init = ca.Function("flex_plant_init", [p], [ca.vertcat(ca.DM.zeros(nb), theta0, ca.DM.zeros(nb), theta_dot0,
+                                                           ca.DM.zeros(n))], ["p"], ["x0"])
+    step = ca.Function("flex_plant_step", [x, u, p, t, h], [ca.vertcat(f["rk4"](x[:nx], u, q, h), u)],
+                       ["x", "u", "p", "t", "h"], ["x_next"])
+    y = f["outputs"](x[:nx], x[nx:], q)
+    output = ca.Function("flex_plant_output", [x, u, p, t], [ca.vertcat(*y)], ["x", "u", "p", "t"], ["y"])
+    return FmuSpec(model_identifier, "Planar 3R arm on a flexible base (translating in the plane, springs and "
+                   "dampers to the world) in contact with a circular surface fixed to the world, fixed-step RK4",
+                   params, inputs, outputs, nx + n, init, step, output, substep_parameter="substep")
+
+
+def flex_controller_spec(kind: str, plant: FlexBasePlant | None = None) -> FmuSpec:
+    plant = plant or FlexBasePlant(paper_arm())
+    ctrl = FlexController(plant.arm, kind, surface=plant.surface_model())
+    law = ctrl.function()
+    n, axes = plant.n, ["xyz"[a] for a in plant.desc.plane]
+    params = _param_vars(ctrl.params, FLEX_TUNABLE) + _param_vars(plant.arm.layout.parameters)
+    q0 = plant.desc.q0 if plant.desc.q0 is not None else np.zeros(n)
+    inputs = ([Variable(f"theta[{k}]", float(q0[k - 1]), "rad", f"measured joint angle, joint {k}")
+               for k in range(1, n + 1)]
+              + _joint_vars("theta_dot", n, "measured joint velocity", "rad/s")
+              + [Variable("f_meas", 0.0, "N", "measured normal contact force"),
+                 Variable("x_des", 0.0, "m", "desired arc length along the surface from the start point"),
+                 Variable("v_des", 0.0, "m/s", "desired tangential velocity"),
+                 Variable("a_des", 0.0, "m/s2", "desired tangential acceleration"),
+                 Variable("f_des", 0.0, "N", "desired normal contact force")]
+              + _plane_vars("base_force", axes, "measured force of the world on the base (F_B; base_model = 1) or "
+                            "of the base on link 1 (base_model = 0, fb_mode = 1)", "N")
+              + _plane_vars("base", axes, "measured base displacement", "m")
+              + _plane_vars("base_v", axes, "measured base velocity", "m/s"))
+    outputs = (_joint_vars("tau", n, "joint torque command", "N.m")
+               + [Variable("cond_mobility", 1.0, "1", "condition number of the mobility tensor J M^-1 J^T"),
+                  Variable("cond_coupling", 1.0, "1", "condition number of M_Al M_Al^T"),
+                  Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm (model)"),
+                  Variable("x", 0.0, "m", "measured arc length along the surface"),
+                  Variable("v", 0.0, "m/s", "measured tangential velocity"),
+                  Variable("force_error", 0.0, "N", "f_des - f_meas"),
+                  Variable("damping_active", 0.0, "1", "1 when a damped (singularity-robust) inverse acts"),
+                  Variable("damping_factor", 0.0, "1", "1 - (s / damping.threshold)^2 of the most damped inverse")]
+               + _plane_vars("F_B", axes, "base force used by the law (zero for OS-C)", "N"))
+    nc = len(ctrl.params)
+    x = ca.SX.sym("x", 0)
+    u = ca.SX.sym("u", len(inputs))
+    p = ca.SX.sym("p", len(params))
+    t, h = ca.SX.sym("t"), ca.SX.sym("h")
+    i = 2 * n
+    args = [u[:n], u[n:i], u[i], u[i + 1], u[i + 2], u[i + 3], u[i + 4], u[i + 5:i + 7], u[i + 7:i + 9],
+            u[i + 9:i + 11], p[:nc], p[nc:]]
+    y = ca.vertcat(*law(*args))
+    name = controller_id(kind)
+    init = ca.Function(f"{kind}_flex_init", [p], [ca.DM.zeros(0)], ["p"], ["x0"])
+    step = ca.Function(f"{kind}_flex_step", [x, u, p, t, h], [x], ["x", "u", "p", "t", "h"], ["x_next"])
+    output = ca.Function(f"{kind}_flex_output", [x, u, p, t], [y], ["x", "u", "p", "t"], ["y"])
+    title = {"rns": "RNS-C on a flexible base: measured F_B and base velocity, floating-base model (issue 13)",
+             "os": "OS-C on a flexible base: fixed-base model (base_model = 0) or floating-base model (1)"}[kind]
+    return FmuSpec(name, title, params, inputs, outputs, 0, init, step, output)
+
+
+def flex_specs() -> list[FmuSpec]:
+    """The four FMUs of the flexible-base study."""
+    plant = FlexBasePlant(paper_arm())
+    return [flex_plant_spec(plant), flex_controller_spec("rns", plant), flex_controller_spec("os", plant),
+            trajectory_spec()]
+
+
+def build_flex(out_dir, progress=None) -> dict[str, Path]:
+    from .builder import build_fmu
+    out = {}
+    for spec in flex_specs():
+        if progress:
+            progress(spec.model_identifier)
+        out[spec.model_identifier] = build_fmu(spec, out_dir)
+    return out
