@@ -1,0 +1,439 @@
+"""The FMI 3.0 FMUs (``rnsfmu build --fmi 3``, fmu_src/builder3.py, fmi3_wrapper.c, mdesc3.py).
+
+* the four planar FMUs as FMI 3.0 are valid for fmpy's FMI 3 schema and checks, with 1-D arrays for the
+  joint vectors, ``time`` as the independent variable and only fmi3* exports (the check can fail: the
+  same binary fails the FMI 2.0 check);
+* study1-rns run through the FMI 3.0 FMUs (fmpy's FMU3Slave in a Gauss-Seidel master loop like
+  ssp/runner.py) equals the FMI 2.0 FMUs' run through the project's runner to 1e-12, every signal;
+* fmi3GetDirectionalDerivative and fmi3GetAdjointDerivative (CasADi forward and reverse mode) of the RNS
+  controller equal central finite differences and each other's transpose; in initialization mode through
+  x0 = init(p) (the plant's d theta / d theta0 is the identity);
+* refused calls (order, types, nValues, ranges, non-finite values, token, event mode) return fmi3Error with
+  a logged reason and leave the instance usable; FMU state get/set and serialize/deserialize round trips;
+* the cross-compiled binaries (x86_64-windows, x86_64-darwin, aarch64-darwin) of the trajectory FMU.
+"""
+from __future__ import annotations
+
+import shutil
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FMU3_DIR = ROOT / "build" / "fmus3"
+IDS = ("rnsfmu_plant", "rnsfmu_rns_controller", "rnsfmu_os_controller", "rnsfmu_trajectory")
+
+
+@pytest.fixture(scope="session")
+def fmus3() -> dict:
+    from rnsfmu.fmu.builder3 import build_all3
+    return build_all3(FMU3_DIR)
+
+
+class Log:
+    """fmi3LogMessageCallback collecting (status, category, message)."""
+
+    def __init__(self):
+        self.messages = []
+
+    def __call__(self, env, status, category, message):
+        self.messages.append((status, category.decode(), message.decode()))
+
+    def text(self) -> str:
+        return "\n".join(m for _, _, m in self.messages)
+
+
+class Comp:
+    """One FMI 3.0 FMU under fmpy's FMU3Slave, with its variables' elements under their FMI 2.0 names."""
+
+    def __init__(self, path, name, tmp, log=None, loggingOn=False, **inst):
+        import fmpy
+        from fmpy.fmi3 import FMU3Slave
+        self.md = fmpy.read_model_description(str(path), validate=True)
+        unzip = Path(tmp) / name
+        with zipfile.ZipFile(path) as z:
+            z.extractall(unzip)
+        self.log = log or Log()
+        self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=str(unzip),
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.fmu.instantiate(loggingOn=loggingOn, logMessage=self.log, **inst)
+
+    def elements(self, v) -> list[str]:
+        if not v.dimensions:
+            return [v.name]
+        return [f"{v.name}[{k}]" for k in range(1, int(v.dimensions[0].start) + 1)]
+
+    def of(self, causality):
+        return [v for v in self.md.modelVariables if v.causality == causality]
+
+    def set_parameters(self, values: dict):
+        """FMI 2.0 scalar names -> values, set per FMI 3.0 variable (arrays: the start values elsewhere)."""
+        for v in self.of("parameter"):
+            names = self.elements(v)
+            if not any(n in values for n in names):
+                continue
+            start = str(v.start).split()
+            vals = [values.get(n, float(s) if v.type == "Float64" else s) for n, s in zip(names, start)]
+            if v.type == "Float64":
+                self.fmu.setFloat64([v.valueReference], [float(x) for x in vals])
+            elif v.type == "Int32":
+                self.fmu.setInt32([v.valueReference], [int(float(x)) for x in vals])
+            elif v.type == "Enumeration":
+                self.fmu.setInt64([v.valueReference], [int(float(x)) for x in vals])
+            else:
+                self.fmu.setBoolean([v.valueReference], [str(x) in ("1", "1.0", "true") for x in vals])
+
+    def free(self):
+        try:
+            self.fmu.freeInstance()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+def _study(name="study1-rns"):
+    from rnsfmu.planar_system import COMPONENTS, connections, fmu_identifiers, parameter_values
+    from rnsfmu.scenarios import load_scenario
+    s = load_scenario(name)
+    return s, COMPONENTS, fmu_identifiers(s.controller), connections(len(s.theta0)), parameter_values(s)
+
+
+def run_fmi3(fmus3, tmp, name="study1-rns"):
+    """The study through the FMI 3.0 FMUs: Gauss-Seidel as ssp/runner.py (trajectory -> controller -> plant)."""
+    s, comps, ids, conns, values = _study(name)
+    h, N = s.sampling_period, int(round(s.stop_time / s.sampling_period))
+    C = {c: Comp(fmus3[ids[c]], c, tmp) for c in comps}
+    try:
+        for c in comps:
+            C[c].set_parameters(values[c])
+            C[c].fmu.enterInitializationMode(startTime=0.0)
+            C[c].fmu.exitInitializationMode()
+        outs = {c: C[c].of("output") for c in comps}
+        ins = {c: C[c].of("input") for c in comps}
+        out_names = {c: [n for v in outs[c] for n in C[c].elements(v)] for c in comps}
+        in_names = {c: [n for v in ins[c] for n in C[c].elements(v)] for c in comps}
+        src = {(b, bc): (a, ac) for a, ac, b, bc in conns}
+        Y = {}
+
+        def get(c):
+            vals = C[c].fmu.getFloat64([v.valueReference for v in outs[c]], len(out_names[c]))
+            Y.update({(c, n): x for n, x in zip(out_names[c], vals)})
+
+        def put(c):
+            vals = [Y[src[(c, n)]] for n in in_names[c]]
+            C[c].fmu.setFloat64([v.valueReference for v in ins[c]], vals)
+            Y.update({(c, n): x for n, x in zip(in_names[c], vals)})
+
+        columns = [(c, n) for c in comps for n in out_names[c] + in_names[c]]
+        rows = []
+        for k in range(N + 1):
+            t = k * h
+            get("plant")
+            get("trajectory")
+            put("controller")
+            get("controller")
+            put("plant")
+            rows.append([Y[col] for col in columns])
+            if k == N:
+                break
+            for c in comps:
+                C[c].fmu.doStep(t, h)
+        return {f"{c}.{n}": np.array(col) for (c, n), col in zip(columns, np.array(rows).T)}
+    finally:
+        for c in C.values():
+            c.free()
+
+
+# ---------------------------------------------------------------------------------------------- the archive
+
+def test_schema_and_checks(fmus3):
+    """fmpy's FMI 3 schema and its validate_fmu checks pass; arrays, time and the CoSimulation flags."""
+    import fmpy
+    from fmpy.validation import validate_fmu
+    for mid in IDS:
+        assert validate_fmu(str(fmus3[mid])) == [], mid
+        md = fmpy.read_model_description(str(fmus3[mid]), validate=True)
+        assert md.fmiVersion == "3.0" and md.coSimulation.modelIdentifier == mid
+        t = md.modelVariables[0]
+        assert (t.name, t.valueReference, t.causality) == ("time", 0, "independent")
+        with zipfile.ZipFile(fmus3[mid]) as z:
+            names = set(z.namelist())
+            cs = ET.fromstring(z.read("modelDescription.xml")).find("CoSimulation")
+        # (fmpy 0.3.32 reads FMI 2.0's providesDirectionalDerivative also in FMI 3.0: the XML itself)
+        assert cs.get("providesDirectionalDerivatives") == cs.get("providesAdjointDerivatives") == "true"
+        assert cs.get("hasEventMode") == "false" and cs.get("canGetAndSetFMUState") == "true"
+        assert f"binaries/x86_64-linux/{mid}.so" in names
+        assert {"sources/fmi3Functions.h", "sources/buildDescription.xml", "documentation/index.html"} <= names
+    md = fmpy.read_model_description(str(fmus3["rnsfmu_plant"]))
+    v = {x.name: x for x in md.modelVariables}
+    for name, causality in (("theta", "output"), ("theta_dot", "output"), ("tau", "input"),
+                            ("theta0", "parameter")):
+        assert v[name].causality == causality and [d.start for d in v[name].dimensions] == [3], name
+    assert "theta[1]" not in v and v["ee_x"].dimensions == []
+    # the same scalar parameters and start values as the FMI 2.0 FMU
+    md2 = fmpy.read_model_description(str(ROOT / "build" / "fmus" / "rnsfmu_plant.fmu")) \
+        if (ROOT / "build" / "fmus" / "rnsfmu_plant.fmu").is_file() else None
+    if md2 is not None:
+        s2 = {x.name: x.start for x in md2.modelVariables if x.causality == "parameter"}
+        assert v["theta0"].start.split() == [s2[f"theta0[{k}]"] for k in (1, 2, 3)]
+        assert float(v["link2.mass"].start) == float(s2["link2.mass"])
+
+
+def test_build_description(fmus3):
+    """sources/buildDescription.xml is valid against fmpy's copy of fmi3BuildDescription.xsd."""
+    import fmpy
+    from lxml import etree
+    xsd = Path(fmpy.__file__).parent / "schema" / "fmi3" / "fmi3BuildDescription.xsd"
+    schema = etree.XMLSchema(etree.parse(str(xsd)))
+    with zipfile.ZipFile(fmus3["rnsfmu_rns_controller"]) as z:
+        doc = etree.fromstring(z.read("sources/buildDescription.xml"))
+    assert schema.validate(doc), schema.error_log
+    assert doc.find(".//PreprocessorDefinition").get("name") == "FMI3_FUNCTION_PREFIX"
+
+
+def test_exports_only_fmi3(fmus3, tmp_path):
+    """Every fmi3 function of fmi3Functions.h is exported and nothing else; the FMI 2.0 check refuses it."""
+    from rnsfmu.fmu import builder
+    from rnsfmu.fmu.builder3 import FMI3_FUNCTIONS
+    with zipfile.ZipFile(fmus3["rnsfmu_plant"]) as z:
+        so = tmp_path / "p.so"
+        so.write_bytes(z.read("binaries/x86_64-linux/rnsfmu_plant.so"))
+    b = builder.check_binary(so, "linux64", fmi_version=3)
+    exports = {e for sl in b.slices for e in sl.exports}
+    assert set(FMI3_FUNCTIONS) <= exports and not any(e.startswith("fmi2") for e in exports)
+    with pytest.raises(builder.BuildError, match="non-FMI symbols|does not export"):
+        builder.check_binary(so, "linux64", fmi_version=2)
+    header = (ROOT / "fmu_src" / "fmi3" / "fmi3Functions.h").read_text()
+    declared = {ln.split()[-1].rstrip(";") for ln in header.splitlines() if ln.startswith("FMI3_Export ")}
+    assert declared == set(FMI3_FUNCTIONS)
+
+
+# ---------------------------------------------------------------------------------------- FMI 3.0 == FMI 2.0
+
+def test_study_equals_fmi2(fmus, fmus3, tmp_path, record):
+    """study1-rns: every signal of the FMI 3.0 run equals the FMI 2.0 run (project runner) to 1e-12."""
+    from rnsfmu.engines import run_ssp
+    from rnsfmu.scenarios import load_scenario
+    raw = run_ssp(load_scenario("study1-rns")).raw
+    got = run_fmi3(fmus3, tmp_path)
+    idx = {c: i for i, c in enumerate(raw.columns)}
+    assert set(got) == set(raw.columns)
+    worst = 0.0
+    for col, x in got.items():
+        ref = raw.data[:, idx[col]]
+        assert len(x) == len(ref)
+        worst = max(worst, float(np.max(np.abs(x - ref)) / max(1.0, float(np.max(np.abs(ref))))))
+    record("FMI 3.0 vs FMI 2.0, study1-rns", {"max relative difference": worst, "rows": len(ref)})
+    assert worst <= 1e-12
+    theta = got["plant.theta[1]"]
+    assert np.ptp(theta) > 1e-2            # the arm moves: the comparison is not of constants
+
+
+# ------------------------------------------------------------------------------------------ derivatives
+
+def _fd_jacobian(c, unknowns, knowns, x0, n_out, h=1e-6):
+    J = np.zeros((n_out, len(x0)))
+    kv = [v.valueReference for v in knowns]
+    uv = [v.valueReference for v in unknowns]
+    for j in range(len(x0)):
+        cols = []
+        for s in (1, -1):
+            x = x0.copy()
+            x[j] += s * h * max(1.0, abs(x0[j]))
+            c.fmu.setFloat64(kv, list(x))
+            cols.append(np.array(c.fmu.getFloat64(uv, n_out)))
+        J[:, j] = (cols[0] - cols[1]) / (2 * h * max(1.0, abs(x0[j])))
+    c.fmu.setFloat64(kv, list(x0))
+    return J
+
+
+def test_directional_and_adjoint_derivatives(fmus3, tmp_path, record):
+    """RNS-C at the study's start (plus a velocity): forward and reverse mode equal finite differences."""
+    s, comps, ids, conns, values = _study()
+    c = Comp(fmus3[ids["controller"]], "controller", tmp_path)
+    try:
+        c.set_parameters(values["controller"])
+        c.fmu.enterInitializationMode(startTime=0.0)
+        c.fmu.exitInitializationMode()
+        V = c.vars
+        knowns = [V["theta"], V["theta_dot"], V["f_meas"], V["x_des"], V["base_force_x"]]
+        unknowns = [V["tau"], V["cond_mobility"], V["kinetic_energy"], V["F_B_x"]]
+        x0 = np.concatenate([s.theta0, [0.3, -0.2, 0.1], [9.0], [0.01], [2.0]])
+        c.fmu.setFloat64([v.valueReference for v in knowns], list(x0))
+        nk, nu = len(x0), 3 + 3
+        kv, uv = [v.valueReference for v in knowns], [v.valueReference for v in unknowns]
+        Jf = np.column_stack([c.fmu.getDirectionalDerivative(uv, kv, list(np.eye(nk)[j]), nu) for j in range(nk)])
+        Ja = np.vstack([c.fmu.getAdjointDerivative(uv, kv, list(np.eye(nu)[i]), nk) for i in range(nu)])
+        Jd = _fd_jacobian(c, unknowns, knowns, x0, nu)
+        scale = np.abs(Jd).max()
+        record("RNS-C derivatives", {"|fwd - FD|/max": np.abs(Jf - Jd).max() / scale,
+                                     "|adj - fwd|/max": np.abs(Ja - Jf).max() / scale})
+        assert scale > 1.0 and np.count_nonzero(np.abs(Jd) > 1e-6 * scale) > nk   # a Jacobian with content
+        assert np.allclose(Jf, Jd, rtol=1e-5, atol=1e-6 * scale)
+        assert np.allclose(Ja, Jf, rtol=1e-12, atol=1e-12 * scale)
+        # one call with a general seed: the adjoint identity w^T (J v) = (J^T w)^T v
+        rng = np.random.default_rng(3)
+        v, w = rng.normal(size=nk), rng.normal(size=nu)
+        jv = np.array(c.fmu.getDirectionalDerivative(uv, kv, list(v), nu))
+        jtw = np.array(c.fmu.getAdjointDerivative(uv, kv, list(w), nk))
+        assert abs(w @ jv - jtw @ v) <= 1e-12 * scale * np.abs(v).sum() * np.abs(w).sum()
+    finally:
+        c.free()
+
+
+def test_derivatives_in_initialization_mode(fmus3, tmp_path):
+    """Plant in initialization mode: d theta / d theta0 = I, d theta / d link2.mass = 0 (through init(p))."""
+    c = Comp(fmus3["rnsfmu_plant"], "plant", tmp_path)
+    try:
+        c.fmu.enterInitializationMode(startTime=0.0)
+        V = c.vars
+        kv = [V["theta0"].valueReference, V["link2.mass"].valueReference]
+        uv = [V["theta"].valueReference]
+        J = np.column_stack([c.fmu.getDirectionalDerivative(uv, kv, list(np.eye(4)[j]), 3) for j in range(4)])
+        assert np.array_equal(J, np.hstack([np.eye(3), np.zeros((3, 1))]))
+        Ja = np.vstack([c.fmu.getAdjointDerivative(uv, kv, list(np.eye(3)[i]), 4) for i in range(3)])
+        assert np.array_equal(Ja, J)
+        c.fmu.exitInitializationMode()
+        # after initialization a parameter is no known of the outputs (FMI 3.0 section 3.2.6)
+        from fmpy.fmi1 import FMICallException
+        with pytest.raises(FMICallException):
+            c.fmu.getDirectionalDerivative(uv, kv, [1.0, 0, 0, 0], 3)
+        assert "is not a Float64 input" in c.log.text()
+    finally:
+        c.free()
+
+
+# ----------------------------------------------------------------------------------------- refused calls
+
+def test_refused_calls_are_logged(fmus3, tmp_path):
+    """Usage errors return fmi3Error with a reason (loggingOn = false) and change nothing."""
+    from fmpy.fmi1 import FMICallException
+    c = Comp(fmus3["rnsfmu_plant"], "plant", tmp_path, loggingOn=False)
+    f, V, log = c.fmu, c.vars, c.log
+
+    def refused(fn, *args, says):
+        n = len(log.messages)
+        with pytest.raises(FMICallException):
+            fn(*args)
+        new = log.messages[n:]
+        assert new and new[-1][0] == 3 and new[-1][1] == "logStatusError", new
+        assert says in new[-1][2], new[-1][2]
+
+    try:
+        refused(f.doStep, 0.0, 1e-3, says="not allowed in state Instantiated")
+        refused(f.getFloat64, [V["theta"].valueReference], 3, says="not allowed in state Instantiated")
+        refused(f.setFloat64, [V["substep"].valueReference], [1e-9], says="outside its range")
+        refused(f.setFloat64, [V["tau"].valueReference], [0.0, float("nan"), 0.0], says="is not finite")
+        refused(f.setFloat64, [V["tau"].valueReference], [1.0, 2.0], says="elements")
+        refused(f.setFloat64, [V["theta"].valueReference], [0.0, 0.0, 0.0], says="is an output")
+        refused(f.setFloat64, [0], [1.0], says="independent variable")
+        refused(f.setInt32, [V["link2.mass"].valueReference], [3], says="is of type Float64")
+        refused(f.setFloat64, [10_000], [1.0], says="unknown value reference")
+        f.enterInitializationMode(startTime=0.0)
+        f.exitInitializationMode()
+        th = f.getFloat64([V["theta"].valueReference], 3)
+        assert th == pytest.approx([-0.2617993877991494, 1.0471975511965976, 1.0471975511965976], abs=0)
+        refused(f.setFloat64, [V["link2.mass"].valueReference], [5.0], says="fixed parameter")
+        refused(f.doStep, 0.5, 1e-3, says="differs from the FMU time")
+        refused(f.doStep, 0.0, -1e-3, says="must be positive")
+        refused(f.enterStepMode, says="not allowed in state StepMode")
+        refused(f.getOutputDerivatives, [V["theta"].valueReference], [1], says="maxOutputDerivativeOrder")
+        # nothing changed: the step goes on from t = 0 and time reads back
+        f.setFloat64([V["tau"].valueReference], [1.0, 0.5, 0.2])
+        assert f.doStep(0.0, 1e-3) == (False, False, False, 1e-3)
+        assert f.getFloat64([0]) == [1e-3]
+        assert f.getFloat64([V["theta"].valueReference], 3) != th
+        # bounded work: 1e7 substeps are refused with fmi3Discard, the FMU stays at its time
+        from fmpy.fmi1 import FMICallException as E
+        try:
+            f.doStep(1e-3, 1e3)
+        except E as exc:
+            assert exc.status == 2
+        assert "more than 1e6 per doStep" in log.text() and f.getFloat64([0]) == [1e-3]
+    finally:
+        c.free()
+
+
+def test_instantiation_refused(fmus3, tmp_path):
+    """Wrong token, event mode asked: no instance, and the logger says why."""
+    import fmpy
+    from fmpy.fmi3 import FMU3Slave
+    path = fmus3["rnsfmu_trajectory"]
+    unzip = tmp_path / "t"
+    with zipfile.ZipFile(path) as z:
+        z.extractall(unzip)
+    md = fmpy.read_model_description(str(path))
+    for kwargs, token, says in (({}, "{00000000-0000-0000-0000-000000000000}", "instantiationToken"),
+                                ({"eventModeUsed": True}, md.guid, "no event mode")):
+        log = Log()
+        fmu = FMU3Slave(guid=token, unzipDirectory=str(unzip), modelIdentifier="rnsfmu_trajectory",
+                        instanceName="t")
+        with pytest.raises(Exception, match="Failed to instantiate"):
+            fmu.instantiate(logMessage=log, **kwargs)
+        assert says in log.text()
+        fmu.freeLibrary()
+
+
+def test_fmu_state_round_trip(fmus3, tmp_path):
+    """Get/set and serialize/deserialize an FMU state: the plant continues bit for bit; a corrupt image is refused."""
+    from fmpy.fmi1 import FMICallException
+    c = Comp(fmus3["rnsfmu_plant"], "plant", tmp_path)
+    f, V = c.fmu, c.vars
+    try:
+        f.enterInitializationMode(startTime=0.0)
+        f.exitInitializationMode()
+        f.setFloat64([V["tau"].valueReference], [2.0, -1.0, 0.5])
+        for k in range(5):
+            f.doStep(k * 1e-3, 1e-3)
+        state = f.getFMUState()
+        blob = f.serializeFMUState(state)
+        for k in range(5, 10):
+            f.doStep(k * 1e-3, 1e-3)
+        after = f.getFloat64([V["theta"].valueReference, V["theta_dot"].valueReference], 6)
+        f.setFMUState(state)
+        assert f.getFloat64([0]) == [5e-3]
+        for k in range(5, 10):
+            f.doStep(k * 1e-3, 1e-3)
+        assert f.getFloat64([V["theta"].valueReference, V["theta_dot"].valueReference], 6) == after
+        restored = f.deserializeFMUState(blob)
+        f.setFMUState(restored)
+        for k in range(5, 10):
+            f.doStep(k * 1e-3, 1e-3)
+        assert f.getFloat64([V["theta"].valueReference, V["theta_dot"].valueReference], 6) == after
+        bad = bytearray(blob)
+        bad[200] ^= 1
+        with pytest.raises(FMICallException):
+            f.deserializeFMUState(bytes(bad))
+        assert "checksum mismatch" in c.log.text()
+        f.freeFMUState(state)
+        f.freeFMUState(restored)
+    finally:
+        c.free()
+
+
+# ---------------------------------------------------------------------------------------------- platforms
+
+def test_cross_platform_binaries(tmp_path):
+    """The trajectory FMU as FMI 3.0 for every platform this machine can build, in the FMI 3.0 folders."""
+    from rnsfmu.fmu import builder
+    from rnsfmu.fmu.builder3 import build_fmu3
+    from rnsfmu.fmu.mdesc3 import PLATFORM_TUPLES
+    from rnsfmu.fmu.models import trajectory_spec
+    have = builder.available_platforms()
+    if have == ["linux64"]:
+        pytest.skip("no cross compiler here (pip install 'rnsfmu[cross]')")
+    fmu = build_fmu3(trajectory_spec(), tmp_path / "f", platforms=",".join(have))
+    with zipfile.ZipFile(fmu) as z:
+        names = set(z.namelist())
+        for p in have:
+            for folder in PLATFORM_TUPLES[p]:
+                member = f"binaries/{folder}/rnsfmu_trajectory{builder.EXTENSIONS[p]}"
+                assert member in names
+                out = tmp_path / folder / Path(member).name
+                out.parent.mkdir(parents=True, exist_ok=True)
+                out.write_bytes(z.read(member))
+                builder.check_binary(out, p, fmi_version=3)
+    shutil.rmtree(tmp_path / "f", ignore_errors=True)
