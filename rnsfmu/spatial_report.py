@@ -153,7 +153,7 @@ def format_spatial_table(runs: dict[str, Run], engine: str = "reference") -> str
     out += ["max|dp|: TCP error in the table plane; cond(Jv): max cond of the 3x3 translational block",
             "  of J M^-1 J^T; tau/lim, qd/lim: max_i |tau_i|/tau_lim_i, |qd_i|/qd_lim_i (URDF limits);",
             "  range+: how far a joint leaves its URDF range; circ k: |theta(end) - theta(start)| of circle k.",
-            "design page Sec. 8 (independent reference): panda-rns21 |qd|1 = 0.027 rad/s at 1 ms, 0.0026 at",
+            "an independent reference run: panda-rns21 |qd|1 = 0.027 rad/s at 1 ms, 0.0026 at",
             "  0.1 ms; ideal resolution leaves 0.146 rad per circle."]
     return "\n".join(out)
 
@@ -352,7 +352,7 @@ def format_m0_table(runs: dict[str, Run], engine: str = "reference") -> str:
         out += ["failed runs:"] + notes
     out += ["circ k: |theta(end) - theta(start)| of circle k; end: |theta(stop) - theta0|; ideal1: circle 1",
             "  under ideal resolution with this m0 (theta_dot in range(M_Al^T), perfect tracking, no sampling:",
-            "  ideal_circle_drift); design page Sec. 8: 0.146 rad at m0 = 1e4."]
+            "  ideal_circle_drift); an independent reference run: 0.146 rad at m0 = 1e4."]
     return "\n".join(out)
 
 

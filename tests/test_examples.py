@@ -85,6 +85,7 @@ def test_docs_diagram_is_what_the_command_draws(study, tmp_path, capsys):
     info = runner.load(ssp, tmp_path)
     text = (ROOT / "docs" / "using-the-fmus.md").read_text()
     assert diagram.mermaid(info) in text
+    assert diagram.mermaid(info) in (ROOT / "README.md").read_text()
     assert cli.main(["diagram", str(ssp), "--mermaid", "--out", str(tmp_path / "d.png")]) == 0
     assert diagram.mermaid(info) in capsys.readouterr().out
     assert (tmp_path / "d.png").stat().st_size > 5000
