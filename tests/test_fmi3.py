@@ -437,3 +437,179 @@ def test_cross_platform_binaries(tmp_path):
                 out.write_bytes(z.read(member))
                 builder.check_binary(out, p, fmi_version=3)
     shutil.rmtree(tmp_path / "f", ignore_errors=True)
+
+
+# ------------------------------------------------------------------------------ fmpy's simulate_fmu, toys
+
+def _toy_enum_spec():
+    from test_fmu_wrapper import osc_spec
+    spec = osc_spec()
+    spec.model_identifier = "toy3_osc"
+    spec.extra = {"enumerations": {"n": ("Level", [("off", 0, "no forcing"), ("low", 1, "0.1 sin(3 t)"),
+                                                   ("high", 2, "0.2 sin(3 t)")])}}
+    return spec
+
+
+@pytest.fixture(scope="module")
+def toy3(tmp_path_factory):
+    from rnsfmu.fmu.builder import build_fmu
+    out = tmp_path_factory.mktemp("fmi3_toys")
+    spec = _toy_enum_spec()
+    return {"2": build_fmu(spec, out / "v2"), "3": build_fmu(spec, out / "v3", fmi_version=3)}
+
+
+def test_simulate_fmu_equals_fmi2(fmus, fmus3, toy3):
+    """fmpy.simulate_fmu runs the FMI 3.0 FMUs (the trajectory, a toy with an Enumeration parameter set
+    through start_values) and gives the FMI 2.0 FMU's results, bit for bit."""
+    import fmpy
+    for f2, f3, start in ((fmus["rnsfmu_trajectory"], fmus3["rnsfmu_trajectory"], {}),
+                          (toy3["2"], toy3["3"], {"n": 1, "k": 3.0})):
+        r2 = fmpy.simulate_fmu(str(f2), stop_time=2.0, output_interval=0.01, start_values=start)
+        r3 = fmpy.simulate_fmu(str(f3), stop_time=2.0, output_interval=0.01, start_values=start)
+        assert r2.dtype.names == r3.dtype.names and len(r2) == len(r3) == 201
+        for name in r2.dtype.names:
+            assert np.array_equal(r2[name], r3[name]), name
+        assert np.ptp(r3[r3.dtype.names[1]]) > 1e-3
+
+
+def test_enumeration_and_types(toy3, tmp_path):
+    """An Enumeration option: EnumerationType with its items, set with fmi3SetInt64 within the items only."""
+    import fmpy
+    from fmpy.fmi1 import FMICallException
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(toy3["3"])) == []
+    with zipfile.ZipFile(toy3["3"]) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    et = root.find("TypeDefinitions/EnumerationType")
+    assert et.get("name") == "Level" and [i.get("name") for i in et] == ["off", "low", "high"]
+    n = root.find("ModelVariables/Enumeration[@name='n']")
+    assert (n.get("declaredType"), n.get("min"), n.get("max"), n.get("start")) == ("Level", "0", "2", "2")
+    assert root.find("ModelVariables/Boolean[@name='on']").get("start") == "true"
+    c = Comp(toy3["3"], "toy", tmp_path)
+    try:
+        V = c.vars
+        c.fmu.setInt64([V["n"].valueReference], [0])
+        with pytest.raises(FMICallException):
+            c.fmu.setInt64([V["n"].valueReference], [3])
+        assert "outside its range" in c.log.text()
+        with pytest.raises(FMICallException):
+            c.fmu.setInt32([V["n"].valueReference], [1])
+        assert "is of type Enumeration" in c.log.text()
+        c.fmu.setBoolean([V["on"].valueReference], [False])
+        c.fmu.enterInitializationMode(startTime=0.0)
+        c.fmu.exitInitializationMode()
+        assert c.fmu.getInt64([V["n"].valueReference]) == [0]
+        assert c.fmu.getBoolean([V["on"].valueReference]) == [False]
+    finally:
+        c.free()
+    md = fmpy.read_model_description(str(toy3["3"]), validate=True)
+    assert md.typeDefinitions[0].name == "Level"
+
+
+# ------------------------------------------------------------------------------------------ source FMUs
+
+MAIN_C = r"""
+#include <stdio.h>
+#include <stdarg.h>
+#define FMI3_FUNCTION_PREFIX rnsfmu_plant_
+#include "fmi3Functions.h"
+/* (FMI3_FUNCTION_PREFIX stays defined: the names expand where used) the trajectory's functions, declared by hand */
+extern fmi3Instance rnsfmu_trajectory_fmi3InstantiateCoSimulation(fmi3String, fmi3String, fmi3String, fmi3Boolean,
+    fmi3Boolean, fmi3Boolean, fmi3Boolean, const fmi3ValueReference[], size_t, fmi3InstanceEnvironment,
+    fmi3LogMessageCallback, fmi3IntermediateUpdateCallback);
+extern fmi3Status rnsfmu_trajectory_fmi3EnterInitializationMode(fmi3Instance, fmi3Boolean, fmi3Float64, fmi3Float64,
+    fmi3Boolean, fmi3Float64);
+extern fmi3Status rnsfmu_trajectory_fmi3ExitInitializationMode(fmi3Instance);
+extern fmi3Status rnsfmu_trajectory_fmi3DoStep(fmi3Instance, fmi3Float64, fmi3Float64, fmi3Boolean, fmi3Boolean *,
+    fmi3Boolean *, fmi3Boolean *, fmi3Float64 *);
+extern fmi3Status rnsfmu_trajectory_fmi3GetFloat64(fmi3Instance, const fmi3ValueReference[], size_t, fmi3Float64[],
+    size_t);
+extern void rnsfmu_trajectory_fmi3FreeInstance(fmi3Instance);
+
+static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category, fmi3String message)
+{
+    (void)env;
+    fprintf(stderr, "[%d %s] %s\n", (int)status, category, message);
+}
+
+int main(void)
+{
+    fmi3Boolean e, term, early;
+    fmi3Float64 last, th[3], xd;
+    const fmi3ValueReference vr_theta = VR_THETA, vr_tau = VR_TAU, vr_xdes = VR_XDES;
+    const fmi3Float64 tau[3] = {2.0, -1.0, 0.5};
+    int k;
+    fmi3Instance p = fmi3InstantiateCoSimulation("p", TOKEN_P, NULL, fmi3False, fmi3False, fmi3False, fmi3False,
+                                                 NULL, 0, NULL, logger, NULL);
+    fmi3Instance t = rnsfmu_trajectory_fmi3InstantiateCoSimulation("t", TOKEN_T, NULL, fmi3False, fmi3False,
+                                                 fmi3False, fmi3False, NULL, 0, NULL, logger, NULL);
+    if (!p || !t) return 1;
+    if (fmi3EnterInitializationMode(p, fmi3False, 0.0, 0.0, fmi3False, 0.0) ||
+        fmi3ExitInitializationMode(p) ||
+        rnsfmu_trajectory_fmi3EnterInitializationMode(t, fmi3False, 0.0, 0.0, fmi3False, 0.0) ||
+        rnsfmu_trajectory_fmi3ExitInitializationMode(t) || fmi3SetFloat64(p, &vr_tau, 1, tau, 3))
+        return 2;
+    for (k = 0; k < 100; k++)
+        if (fmi3DoStep(p, k * 1e-2, 1e-2, fmi3True, &e, &term, &early, &last) ||
+            rnsfmu_trajectory_fmi3DoStep(t, k * 1e-2, 1e-2, fmi3True, &e, &term, &early, &last))
+            return 3;
+    if (fmi3GetFloat64(p, &vr_theta, 1, th, 3) || rnsfmu_trajectory_fmi3GetFloat64(t, &vr_xdes, 1, &xd, 1))
+        return 4;
+    printf("%.17g %.17g %.17g %.17g\n", th[0], th[1], th[2], xd);
+    fmi3FreeInstance(p);
+    rnsfmu_trajectory_fmi3FreeInstance(t);
+    return 0;
+}
+"""
+
+
+def test_source_fmus_link_together(fmus3, tmp_path):
+    """The plant's and the trajectory's sources/, compiled as their buildDescription.xml says
+    (FMI3_FUNCTION_PREFIX), link into one program whose results equal the binaries' through fmpy."""
+    import subprocess
+    import fmpy
+    if shutil.which("gcc") is None:
+        pytest.skip("needs gcc")
+    objs, tokens, vr = [], {}, {}
+    for mid in ("rnsfmu_plant", "rnsfmu_trajectory"):
+        src = tmp_path / mid
+        with zipfile.ZipFile(fmus3[mid]) as z:
+            for n in z.namelist():
+                if n.startswith("sources/"):
+                    (src / Path(n).name).parent.mkdir(parents=True, exist_ok=True)
+                    (src / Path(n).name).write_bytes(z.read(n))
+        bd = ET.parse(src / "buildDescription.xml").getroot()
+        md = fmpy.read_model_description(str(fmus3[mid]))
+        tokens[mid] = md.guid
+        vr.update({f"{mid}.{v.name}": v.valueReference for v in md.modelVariables})
+        macro = bd.find(".//PreprocessorDefinition")
+        for f in bd.iter("SourceFile"):
+            o = tmp_path / f"{mid}_{Path(f.get('name')).stem}.o"
+            subprocess.run(["gcc", "-std=c99", "-O1", "-c", f"-D{macro.get('name')}={macro.get('value')}",
+                            "-I", str(src), str(src / f.get("name")), "-o", str(o)], check=True)
+            objs.append(str(o))
+    main = tmp_path / "main.c"
+    main.write_text(MAIN_C)
+    defs = [f"-DTOKEN_P=\"{tokens['rnsfmu_plant']}\"", f"-DTOKEN_T=\"{tokens['rnsfmu_trajectory']}\"",
+            f"-DVR_THETA={vr['rnsfmu_plant.theta']}", f"-DVR_TAU={vr['rnsfmu_plant.tau']}",
+            f"-DVR_XDES={vr['rnsfmu_trajectory.x_des']}"]
+    exe = tmp_path / "master"
+    subprocess.run(["gcc", "-std=c99", *defs, "-I", str(tmp_path / "rnsfmu_plant"), str(main), *objs, "-lm",
+                    "-o", str(exe)], check=True)
+    got = [float(x) for x in subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout.split()]
+    # the same through the shared libraries
+    p = Comp(fmus3["rnsfmu_plant"], "p", tmp_path / "u")
+    t = Comp(fmus3["rnsfmu_trajectory"], "t", tmp_path / "u")
+    try:
+        for c in (p, t):
+            c.fmu.enterInitializationMode(startTime=0.0)
+            c.fmu.exitInitializationMode()
+        p.fmu.setFloat64([p.vars["tau"].valueReference], [2.0, -1.0, 0.5])
+        for k in range(100):
+            p.fmu.doStep(k * 1e-2, 1e-2)
+            t.fmu.doStep(k * 1e-2, 1e-2)
+        want = p.fmu.getFloat64([p.vars["theta"].valueReference], 3) + t.fmu.getFloat64([t.vars["x_des"].valueReference])
+    finally:
+        p.free()
+        t.free()
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-12) and abs(got[3]) > 1e-3
