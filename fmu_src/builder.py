@@ -479,6 +479,7 @@ def _base_hash(spec: FmuSpec, opt_level: str) -> str:
         "n_states": spec.n_states, "substep_parameter": spec.substep_parameter,
         "default_experiment": (spec.extra or {}).get("default_experiment"),
         "enumerations": (spec.extra or {}).get("enumerations"),
+        "icon": (spec.extra or {}).get("icon"),
         "model_exchange": spec.model_exchange, "state_variables": list(spec.state_variables),
     }, sort_keys=True, default=repr))
     for name in ("init", "step", "output", "derivatives", "event_update"):

@@ -10,7 +10,9 @@ lists (``rnsfmu.planar_system`` / ``rnsfmu.spatial_system``, read when the FMU i
 of their components; ``spec.extra["study"]`` overrides them).
 
 ``pack(zipfile, spec, table, folder, guid)`` writes the page into ``folder`` and into
-the archive as ``documentation/index.html`` (the one call of ``build_fmu``).
+the archive as ``documentation/index.html`` (the one call of ``build_fmu``), and ``model.png``
+(FMI 2.0 section 2.3: the FMU's icon) when the spec has ``extra["icon"]`` (``icon_data``): a side
+view of the arm at its start pose, with what the FMU is (plant, RNS-C, OS-C, reference).
 """
 from __future__ import annotations
 
@@ -191,13 +193,75 @@ def index_html(spec: FmuSpec, table: list[Row], guid: str = "") -> str:
 
 
 def pack(z, spec: FmuSpec, table: list[Row], folder, guid: str = "") -> Path:
-    """Write ``folder/index.html`` and add it to the open ZipFile z as documentation/index.html."""
+    """Write ``folder/index.html`` and add it to the open ZipFile z as documentation/index.html; add model.png
+    when the spec has an icon."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     page = folder / "index.html"
     page.write_text(index_html(spec, table, guid), encoding="utf-8")
     z.write(page, "documentation/index.html")
+    icon = (spec.extra or {}).get("icon")
+    if icon:
+        z.writestr("model.png", icon_png(icon))
     return page
 
 
-__all__ = ["index_html", "pack", "study_wiring", "CITATION", "DOI"]
+# ------------------------------------------------------------------ model.png
+
+ICON_TITLES = {"plant": "plant", "rns": "RNS-C", "os": "OS-C", "trajectory": "reference", "path": "reference"}
+
+
+def icon_data(kind: str, desc=None) -> dict:
+    """``spec.extra["icon"]``: the FMU's kind and, for an arm's FMUs, the arm's points at its start pose in a side
+    view (planar arms: their plane; spatial arms: world x-z), base first, EE last (from the plant model)."""
+    if kind not in ICON_TITLES:
+        raise ValueError(f"unknown icon kind {kind!r}; expected one of {sorted(ICON_TITLES)}")
+    data = {"kind": kind, "name": getattr(desc, "name", "")}
+    if desc is not None:
+        import casadi as ca
+        import numpy as np
+        from ..plant import ArmModel
+        arm = ArmModel(desc)
+        q = desc.q0 if desc.q0 is not None else np.zeros(desc.n)
+        kin = arm.kinematics(ca.DM(q), arm.layout.values)
+        pts = np.array(ca.horzcat(ca.DM.zeros(3), *kin.p, kin.p_ee))
+        axes = list(desc.plane) if getattr(desc, "plane", None) is not None else [0, 2]
+        data["points"] = [[round(float(v), 6) for v in pts[a]] for a in axes]
+    return data
+
+
+def icon_png(icon: dict, pixels: int = 128) -> bytes:
+    """The icon as PNG bytes (deterministic: no metadata, fixed size): the arm's side view and a label."""
+    import io
+    import matplotlib
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(1.0, 1.0), dpi=pixels)
+    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+    ax.set_axis_off()
+    kind = icon["kind"]
+    pts = icon.get("points")
+    if pts:
+        x, z = pts
+        span = max(max(x) - min(x), max(z) - min(z), 1e-9)
+        cx, cz = (max(x) + min(x)) / 2, (max(z) + min(z)) / 2
+        ax.set_xlim(cx - 0.65 * span, cx + 0.65 * span), ax.set_ylim(cz - 0.75 * span, cz + 0.55 * span)
+        colour = "#2d5b9a" if kind == "plant" else "#9aaccc"
+        ax.plot(x, z, "-", color=colour, lw=4, solid_capstyle="round")
+        ax.plot(x[1:-1], z[1:-1], "o", color="white", mec=colour, mew=1.5, ms=4)
+        ax.plot([x[0]], [z[0]], "s", color="#444", ms=6)
+        ax.plot([x[-1]], [z[-1]], "o", color="#c0392b", ms=4)
+    else:                               # a reference generator: a rest-to-rest profile
+        import numpy as np
+        t = np.linspace(0.0, 1.0, 50)
+        ax.set_xlim(-0.1, 1.1), ax.set_ylim(-0.35, 1.15)
+        ax.plot(t, 10 * t ** 3 - 15 * t ** 4 + 6 * t ** 5, color="#2d5b9a", lw=3)
+    if kind != "plant":
+        ax.text(0.5, 0.06, ICON_TITLES[kind], transform=ax.transAxes, ha="center", va="bottom", fontsize=13,
+                weight="bold", color="#1b2a41")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=pixels, metadata={"Software": None})
+    return buf.getvalue()
+
+
+__all__ = ["index_html", "pack", "study_wiring", "icon_data", "icon_png", "CITATION", "DOI"]

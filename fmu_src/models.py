@@ -181,8 +181,12 @@ def trajectory_spec(n_waypoints: int = 3, model_identifier="rnsfmu_trajectory") 
 
 def all_specs() -> list[FmuSpec]:
     """Every FMU of the project, for the paper's arm."""
+    from .docs import icon_data
     plant = PlantSystem(paper_arm())
-    return [plant_spec(plant), controller_spec("rns", plant), controller_spec("os", plant), trajectory_spec()]
+    specs = [plant_spec(plant), controller_spec("rns", plant), controller_spec("os", plant), trajectory_spec()]
+    for spec, kind in zip(specs, ("plant", "rns", "os", "trajectory")):
+        spec.extra["icon"] = icon_data(kind, plant.desc if kind != "trajectory" else None)
+    return specs
 
 
 def build_all(out_dir, progress=None) -> dict[str, Path]:

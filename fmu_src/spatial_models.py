@@ -148,9 +148,13 @@ def path_spec(n_segments: int = N_SEGMENTS, model_identifier="rnsfmu_path") -> F
 def arm_specs(desc: ArmDescription, name: str | None = None) -> list[FmuSpec]:
     """The four FMUs of a spatial arm: plant, RNS-C, OS-C, path."""
     ids = identifiers(name or desc.name)
+    from .docs import icon_data
     plant = TablePlant(desc)
-    return [table_plant_spec(plant, ids["plant"]), spatial_controller_spec(desc, "rns", ids["rns"]),
-            spatial_controller_spec(desc, "os", ids["os"]), path_spec()]
+    specs = [table_plant_spec(plant, ids["plant"]), spatial_controller_spec(desc, "rns", ids["rns"]),
+             spatial_controller_spec(desc, "os", ids["os"]), path_spec()]
+    for spec, kind in zip(specs, ("plant", "rns", "os", "path")):
+        spec.extra["icon"] = icon_data(kind, desc if kind != "path" else None)
+    return specs
 
 
 def build_arm(desc: ArmDescription, out_dir, name: str | None = None, progress=None) -> dict[str, Path]:
