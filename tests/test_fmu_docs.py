@@ -332,3 +332,35 @@ def test_build_description(toys, fmus):
         (pd,) = fs.preprocessorDefinitions
         assert (pd.name, pd.value, pd.optional) == ("FMI2_FUNCTION_PREFIX", f"{mid}_", True)
         assert re.search(r"static", pd.description)
+
+
+# ------------------------------------------------------------------ model.png (issue 14 item 6)
+def test_every_study_fmu_has_its_icon(fmus):
+    """model.png at the archive's root: a 128 x 128 PNG, one per kind of FMU (the plant's arm, the laws' labels)."""
+    import struct
+    icons = {}
+    for mid, path in fmus.items():
+        with zipfile.ZipFile(path) as z:
+            assert "model.png" in z.namelist(), mid
+            data = z.read("model.png")
+        assert data[:8] == b"\x89PNG\r\n\x1a\n"
+        width, height = struct.unpack(">II", data[16:24])
+        assert (width, height) == (128, 128)
+        icons[mid] = data
+    assert len(set(icons.values())) == len(icons)        # plant, RNS-C, OS-C, reference: four different pictures
+
+
+def test_icon_is_drawn_from_the_arm():
+    """The icon's points are the arm's joint origins and EE at its start pose, from the plant model."""
+    import numpy as np
+    from rnsfmu.fmu.docs import icon_data, icon_png
+    from rnsfmu.plant import PlantSystem, paper_arm
+    plant = PlantSystem(paper_arm())
+    data = icon_data("plant", plant.desc)
+    x, z = data["points"]
+    ee = np.array(plant.arm.functions()["ee"](plant.desc.q0, plant.arm.layout.values)[0]).ravel()
+    assert (x[0], z[0]) == (0.0, 0.0)
+    assert x[-1] == pytest.approx(ee[0], abs=1e-6) and z[-1] == pytest.approx(ee[2], abs=1e-6)
+    assert icon_png(data) == icon_png(data)           # deterministic (the build hash relies on it)
+    with pytest.raises(ValueError, match="unknown icon kind"):
+        icon_data("robot")
