@@ -310,6 +310,8 @@ def _add_report(p: argparse.ArgumentParser):
                         f"and m0_sweep.png (default masses: {', '.join(f'{m:g}' for m in _M0_DEFAULT)}); "
                         "alone, only the sweep runs")
     p.add_argument("--m0-scenario", default="panda-rns21", help="the scenario of --m0-sweep (default: panda-rns21)")
+    p.add_argument("--flex", action="store_true", help="the flexible-base study (every flex-* scenario; "
+                   "docs/flexible-base.md): its tables and flex_*.png; with --scenarios, added to those")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
     _add_build_dir(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -338,6 +340,8 @@ def cmd_report(args) -> int:
     names = list(args.scenarios or [])
     if args.spatial:
         names += [n for n in scenario_names("spatial") if n not in names]
+    if getattr(args, "flex", False):
+        names += [n for n in scenario_names("flex") if n not in names]
     if not names and args.m0_sweep is None:
         names = scenario_names("planar")
     for n in names:
@@ -358,13 +362,14 @@ def cmd_report(args) -> int:
         for period in args.sampling or [None]:
             sc = spatial_scenario(n, ov, period)
             spatial[sc.name] = sc
+    flex = {n: _load(n, args.assignments, delay) for n in names if scenario_family(n) == "flex"}
     sweep = {}
     if args.m0_sweep is not None:
         periods = args.sampling or [spatial_scenario(args.m0_scenario, ov).sampling_period]
         sweep = m0_scenarios(args.m0_sweep, periods, args.m0_scenario, ov)
 
     from .progress import Progress
-    total = len(planar) + len(spatial) + len(sweep)
+    total = len(planar) + len(spatial) + len(flex) + len(sweep)
     bar = Progress(total, label="report", enabled=not args.no_progress, delay=0.0, unit="run")
     done = 0
 
@@ -381,18 +386,22 @@ def cmd_report(args) -> int:
     paths, failed = [], False
     with bar:
         all_runs = {family: run_all(scenarios) for family, scenarios in
-                    (("planar", planar), ("spatial", spatial), ("m0", sweep)) if scenarios}
+                    (("planar", planar), ("spatial", spatial), ("flex", flex), ("m0", sweep)) if scenarios}
     for family, runs in all_runs.items():
         failed |= any(r.error for r in runs.values())
         if family == "planar":
             print(format_table(runs, args.engine))
         elif family == "spatial":
             print(format_spatial_table(runs, args.engine))
+        elif family == "flex":
+            from .flex_report import format_flex_table
+            print(format_flex_table(runs, args.engine))
         else:
             print(format_m0_table(runs, args.engine))
         print()
         if not args.no_plots:
-            plot = {"planar": plot_all, "spatial": plot_spatial, "m0": plot_m0}[family]
+            from .flex_report import plot_flex
+            plot = {"planar": plot_all, "spatial": plot_spatial, "flex": plot_flex, "m0": plot_m0}[family]
             paths += plot(runs, out)
     if paths:
         print("plots:\n" + "\n".join(f"  {p}" for p in paths))
@@ -411,7 +420,8 @@ def cmd_list(args) -> int:
     data = _data(args.scenarios_file)["scenarios"]
     names = scenario_names(scenarios_file=args.scenarios_file)
     width = max(map(len, names))
-    for family, title in (("planar", "planar (the paper's 3R arm)"), ("spatial", "spatial (a 6-D pose task)")):
+    for family, title in (("planar", "planar (the paper's 3R arm)"), ("spatial", "spatial (a 6-D pose task)"),
+                          ("flex", "flexible base (the paper's 3R arm on springs)")):
         group = [n for n in names if scenario_family(n, args.scenarios_file) == family]
         if not group:
             continue
