@@ -50,7 +50,7 @@ def flex_parameters(kind: str) -> list[Parameter]:
                                                "0: the fixed-base model (base inputs ignored)", "Boolean")]
     if kind == "rns":
         params += [Parameter("k_bd", 0.0, "1", "gain of the base-damping null-space acceleration; 1 = on", min=0.0),
-                   Parameter("base_damping_target", 500.0, "N.s/m",
+                   Parameter("base_damping_target", 200.0, "N.s/m",
                              "D_v of the base-damping term: -D_v V_B is added to the arm's force on the base "
                              "(bd_mode 0) or that force is driven towards it (bd_mode 1)", min=0.0),
                    Parameter("bd_mode", 0.0, "", "base-damping term: 0 adds the damper force -D_v V_B to the "
