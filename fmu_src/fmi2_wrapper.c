@@ -319,8 +319,8 @@ static int allowed(Instance *S, const char *fname, int mask)
 {
     if (S->d.state & mask)
         return 1;
-    LOG_ERR(S, "%s: not allowed in state %s (FMI 2.0 section 4.2.4)", fname,
-            state_name(S->d.state));
+    LOG_ERR(S, "%s: not allowed in state %s (FMI 2.0 section %s)", fname, state_name(S->d.state),
+            S->me ? "3.2.3" : "4.2.4");
     return 0;
 }
 

@@ -17,8 +17,10 @@
  *     category NAME                                  (one line per log category)
  *     var VR TYPE CAUSALITY VARIABILITY START MIN MAX  (TYPE: R I B S E; "-" for none)
  *
- * Every sequence: instantiate (random-but-valid or invalid arguments), then a
- * random series of calls from the whole fmi2 API (co-simulation), then
+ * Every sequence: instantiate (random-but-valid or invalid arguments; co-
+ * simulation or, when the library has the functions, Model Exchange), then a
+ * random series of calls from the whole fmi2 API (co-simulation and Model
+ * Exchange, whatever the instance's type: the wrong ones must be refused), then
  * fmi2FreeInstance of every instance. Nothing is called after
  * fmi2FreeInstance. Sequences run in forked children (a batch per child) with
  * an alarm() per sequence; a crash or a hang is reported with its seed and
@@ -235,6 +237,17 @@ static struct {
     fmi2GetIntegerStatusTYPE *GetIntegerStatus;
     fmi2GetBooleanStatusTYPE *GetBooleanStatus;
     fmi2GetStringStatusTYPE *GetStringStatus;
+    /* Model Exchange (optional: a co-simulation-only library may lack them) */
+    fmi2EnterEventModeTYPE *EnterEventMode;
+    fmi2NewDiscreteStatesTYPE *NewDiscreteStates;
+    fmi2EnterContinuousTimeModeTYPE *EnterContinuousTimeMode;
+    fmi2CompletedIntegratorStepTYPE *CompletedIntegratorStep;
+    fmi2SetTimeTYPE *SetTime;
+    fmi2SetContinuousStatesTYPE *SetContinuousStates;
+    fmi2GetDerivativesTYPE *GetDerivatives;
+    fmi2GetEventIndicatorsTYPE *GetEventIndicators;
+    fmi2GetContinuousStatesTYPE *GetContinuousStates;
+    fmi2GetNominalsOfContinuousStatesTYPE *GetNominalsOfContinuousStates;
 } api;
 
 static char missing[2048];
@@ -253,6 +266,8 @@ static void *resolve(void *lib, const char *name)
  * representation, so copy the bytes. */
 #define LOAD(field) do { void *p_ = resolve(lib, "fmi2" #field); \
         memcpy(&api.field, &p_, sizeof p_); } while (0)
+#define LOAD_OPTIONAL(field) do { void *p_ = dlsym(lib, "fmi2" #field); \
+        memcpy(&api.field, &p_, sizeof p_); } while (0)
 
 static int load_library(void)
 {
@@ -270,6 +285,10 @@ static int load_library(void)
     LOAD(GetDirectionalDerivative); LOAD(SetRealInputDerivatives); LOAD(GetRealOutputDerivatives);
     LOAD(DoStep); LOAD(CancelStep); LOAD(GetStatus); LOAD(GetRealStatus); LOAD(GetIntegerStatus);
     LOAD(GetBooleanStatus); LOAD(GetStringStatus);
+    LOAD_OPTIONAL(EnterEventMode); LOAD_OPTIONAL(NewDiscreteStates); LOAD_OPTIONAL(EnterContinuousTimeMode);
+    LOAD_OPTIONAL(CompletedIntegratorStep); LOAD_OPTIONAL(SetTime); LOAD_OPTIONAL(SetContinuousStates);
+    LOAD_OPTIONAL(GetDerivatives); LOAD_OPTIONAL(GetEventIndicators); LOAD_OPTIONAL(GetContinuousStates);
+    LOAD_OPTIONAL(GetNominalsOfContinuousStates);
     if (api.Instantiate == NULL || api.FreeInstance == NULL) {
         fprintf(stderr, "fmi2_fuzz: %s lacks fmi2Instantiate or fmi2FreeInstance\n", spec.library);
         return 0;
@@ -489,6 +508,7 @@ typedef struct {
     fmi2FMUstate states[MAX_STATES];
     double state_time[MAX_STATES];
     double t;           /* our idea of the FMU time */
+    int me;             /* instantiated as Model Exchange */
     char name[400];
 } Slot;
 
@@ -748,7 +768,8 @@ static void do_instantiate(Slot *s, int k, uint64_t seed)
         if (guid[0]) guid[rnd(strlen(guid))] ^= 1;
         g = guid;
     }
-    if (chance(0.04)) type = fmi2ModelExchange;
+    /* Model Exchange often when the library has it (a valid ME prefix follows below) */
+    if (chance(api.GetDerivatives != NULL ? 0.35 : 0.04)) type = fmi2ModelExchange;
     else if (chance(0.02)) type = (fmi2Type)7;
     res = spec.resources[0] ? spec.resources : NULL;
     if (chance(0.1)) res = NULL;
@@ -769,6 +790,7 @@ static void do_instantiate(Slot *s, int k, uint64_t seed)
     s->c = api.Instantiate(name, type, g, res, cb, (fmi2Boolean)rnd(2), (fmi2Boolean)(chance(0.8)));
     call_end(s->c ? fmi2OK : fmi2Error);
     s->t = 0.0;
+    s->me = type == fmi2ModelExchange;
     forget_states(s);
     if (s->c != NULL && chance(0.6)) {
         /* a valid prefix: set up, set parameters, initialize */
@@ -788,7 +810,23 @@ static void do_instantiate(Slot *s, int k, uint64_t seed)
         CALL(EnterInitializationMode, s->c);
         if (chance(0.9))
             CALL(ExitInitializationMode, s->c);
+        if (s->me && chance(0.8)) {       /* the ME prefix: settle the event, go to continuous time */
+            fmi2EventInfo info;
+            CALL(NewDiscreteStates, s->c, &info);
+            CALL(EnterContinuousTimeMode, s->c);
+        }
     }
+}
+
+/* The number of continuous states: the ME derivatives are the local Real variables of the FMUs fuzzed here. */
+static size_t n_states(void)
+{
+    size_t n = 0;
+    int i;
+    for (i = 0; i < spec.n_vars; i++)
+        if (spec.vars[i].type == 'R' && strcmp(spec.vars[i].causality, "local") == 0)
+            n++;
+    return n;
 }
 
 static int free_state_index(const Slot *s)
@@ -917,14 +955,14 @@ enum {
     OP_GETR, OP_GETI, OP_GETB, OP_GETS, OP_SETR, OP_SETI, OP_SETB, OP_SETS,
     OP_GETSTATE, OP_SETSTATE, OP_FREESTATE, OP_SERSIZE, OP_SERIALIZE, OP_DESERIALIZE,
     OP_DIRDER, OP_INDER, OP_OUTDER, OP_DOSTEP, OP_CANCEL, OP_STATUS, OP_PLATFORM,
-    OP_FREE, OP_NULLC, N_OPS
+    OP_FREE, OP_NULLC, OP_ME, N_OPS
 };
 static const int op_weight[N_OPS] = {
     2, 2, 3, 3, 2, 2,
     6, 2, 2, 1, 8, 2, 2, 1,
     4, 4, 3, 2, 3, 4,
     3, 1, 1, 16, 1, 3, 1,
-    1, 1};
+    1, 1, 16};
 
 static int pick_op(void)
 {
@@ -1210,6 +1248,53 @@ static void do_op(Slot *s, int op)
                 fail(F_LOG, "fmi2GetVersion gave %s", p ? p : "NULL");
         }
         break;
+    case OP_ME: {
+        /* Model Exchange calls, on any instance (a co-simulation one must refuse them) */
+        size_t nx = n_states(), nn = chance(0.85) ? nx : pick_n();
+        fmi2EventInfo info;
+        fmi2Boolean a = fmi2True, b = fmi2True;
+        switch (rnd(11)) {
+        case 0: {
+            double t = chance(0.85) ? s->t + uniform(0.0, 1.0) * spec.step : random_time(s);
+            if (CALL(SetTime, c, t) <= fmi2Warning)
+                s->t = t;
+            break;
+        }
+        case 1:
+            for (i = 0; i < nn && i < MAX_ARRAY; i++)
+                real_a[i] = chance(0.95) ? uniform(-2.0, 2.0) : special_double();
+            CALL(SetContinuousStates, c, MAYBE_NULL(real_a), nn);
+            break;
+        case 2: CALL(GetDerivatives, c, MAYBE_NULL(real_a), nn); break;
+        case 3: CALL(GetEventIndicators, c, MAYBE_NULL(real_a), chance(0.8) ? 0 : pick_n()); break;
+        case 4: CALL(GetContinuousStates, c, MAYBE_NULL(real_a), nn); break;
+        case 5: CALL(GetNominalsOfContinuousStates, c, MAYBE_NULL(real_a), nn); break;
+        case 6: CALL(EnterEventMode, c); break;
+        case 7: CALL(NewDiscreteStates, c, chance(0.95) ? &info : NULL); break;
+        case 8: CALL(EnterContinuousTimeMode, c); break;
+        case 9:
+            CALL(CompletedIntegratorStep, c, (fmi2Boolean)rnd(2), chance(0.95) ? &a : NULL,
+                 chance(0.95) ? &b : NULL);
+            break;
+        default: {   /* a short integration: Euler steps of the derivatives (values are not judged) */
+            int j;
+            if (nx == 0 || nx > MAX_ARRAY || CALL(GetContinuousStates, c, real_a, nx) > fmi2Warning)
+                break;
+            for (j = 0; j < 5; j++) {
+                if (CALL(GetDerivatives, c, real_b, nx) > fmi2Warning)
+                    break;
+                for (i = 0; i < nx; i++)
+                    real_a[i] += 1e-4 * real_b[i];
+                s->t += 1e-4;
+                if (CALL(SetTime, c, s->t) > fmi2Warning || CALL(SetContinuousStates, c, real_a, nx) > fmi2Warning)
+                    break;
+                CALL(CompletedIntegratorStep, c, fmi2True, &a, &b);
+            }
+            break;
+        }
+        }
+        break;
+    }
     case OP_NULLC:
         /* a NULL component: FMUs that check their instance must refuse it */
         k = (int)rnd(4);
