@@ -556,7 +556,7 @@ def build_fmu(spec: FmuSpec, out_dir, opt_level: str = "-O2", force: bool = Fals
     if fmi_version != 2:
         raise BuildError(f"FMI version {fmi_version!r}: 2 or 3")
     table = codegen.validate(spec)
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir).resolve()     # the compiler runs in a temporary folder
     mid = spec.model_identifier
     if isinstance(platforms, str):
         platforms = parse_platforms(platforms)
