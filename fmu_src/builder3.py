@@ -132,8 +132,9 @@ def _build_locked(spec, table, out_dir: Path, mid: str, keys: dict, opt_level: s
     token = builder.make_guid(table, (src / c_name).read_text() + (src / a_name).read_text(),
                               (HERE / "fmi3_wrapper.c").read_text())
     vars3 = mdesc3.variables3(spec, table)
+    ders = mdesc3.states3(spec, table, vars3)
     (src / "model_config.h").write_text(codegen.config_header(spec, table, fns, token, h_name))
-    (src / "model_config3.h").write_text(mdesc3.config_header3(spec, vars3, fns, adj, ah_name))
+    (src / "model_config3.h").write_text(mdesc3.config_header3(spec, vars3, fns, adj, ah_name, ders))
     source_files = ["fmi3_wrapper.c", c_name, a_name]
     (bdir / "modelDescription.xml").write_text(
         mdesc3.model_description3(spec, table, vars3, token, mdesc.generation_date()))

@@ -53,6 +53,13 @@
 #define NY CFG_N_OUTPUTS
 #define NV CFG_N_VARS
 #define NV3 CFG3_N_VARS
+#ifndef CFG_HAS_ME
+#define CFG_HAS_ME 0
+#endif
+#ifndef CFG_N_CSTATES
+#define CFG_N_CSTATES 0
+#endif
+#define NXC CFG_N_CSTATES
 
 #define RNS_NAME_MAX 256
 #define RNS_MSG_MAX 1024
@@ -65,7 +72,7 @@
 
 #define RNS_STATIC_ASSERT(cond, name) typedef char rns3_assert_##name[(cond) ? 1 : -1]
 RNS_STATIC_ASSERT(CFG3_SZ_ARG >= 6, sz_arg_min);
-RNS_STATIC_ASSERT(CFG3_SZ_RES >= 2, sz_res_min);
+RNS_STATIC_ASSERT(CFG3_SZ_RES >= 3, sz_res_min);
 RNS_STATIC_ASSERT(CFG3_SZ_ARG >= CFG_SZ_ARG && CFG3_SZ_RES >= CFG_SZ_RES, sz_cover_arg_res);
 RNS_STATIC_ASSERT(CFG3_SZ_IW >= CFG_SZ_IW && CFG3_SZ_W >= CFG_SZ_W, sz_cover_iw_w);
 RNS_STATIC_ASSERT(sizeof(double) == 8, double_is_64_bit);
@@ -74,27 +81,40 @@ RNS_STATIC_ASSERT(RNS_INSTANCE_TAG != 0u && RNS_INSTANCE_TAG != RNS_INSTANCE_MAG
 /* ---------------------------------------------------------- state machine */
 
 /* FMI 3.0 section 4.2 (co-simulation without event mode): Instantiated ->
- * InitializationMode -> StepMode -> Terminated, plus the error state. */
+ * InitializationMode -> StepMode -> Terminated; section 3.2 (Model Exchange):
+ * Instantiated -> InitializationMode -> EventMode <-> ContinuousTimeMode ->
+ * Terminated; plus the error state. */
 typedef enum {
     ST_INSTANTIATED = 1 << 0,
     ST_INIT_MODE = 1 << 1,
     ST_STEP_MODE = 1 << 2,
     ST_TERMINATED = 1 << 3,
-    ST_ERROR = 1 << 4
+    ST_ERROR = 1 << 4,
+    ST_EVENT_MODE = 1 << 5,
+    ST_CT_MODE = 1 << 6
 } ModelState;
 
-#define ST_ANY (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_MODE | ST_TERMINATED | ST_ERROR)
+#define ST_ANY (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_MODE | ST_TERMINATED | ST_ERROR | \
+                ST_EVENT_MODE | ST_CT_MODE)
 #define MASK_SetDebugLogging ST_ANY
 #define MASK_EnterInitializationMode ST_INSTANTIATED
 #define MASK_ExitInitializationMode ST_INIT_MODE
-#define MASK_Terminate ST_STEP_MODE
+#define MASK_Terminate (ST_STEP_MODE | ST_EVENT_MODE | ST_CT_MODE)
 #define MASK_Reset ST_ANY
-#define MASK_Get (ST_INIT_MODE | ST_STEP_MODE | ST_TERMINATED | ST_ERROR)
-#define MASK_Set (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_MODE)
+#define MASK_Get (ST_INIT_MODE | ST_STEP_MODE | ST_EVENT_MODE | ST_CT_MODE | ST_TERMINATED | ST_ERROR)
+#define MASK_Set (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_MODE | ST_EVENT_MODE | ST_CT_MODE)
 #define MASK_FMUState ST_ANY
-#define MASK_Derivative (ST_INIT_MODE | ST_STEP_MODE | ST_TERMINATED)
+#define MASK_Derivative (ST_INIT_MODE | ST_STEP_MODE | ST_EVENT_MODE | ST_CT_MODE | ST_TERMINATED)
 #define MASK_DoStep ST_STEP_MODE
-#define MASK_None 0 /* event mode, configuration mode, clocks, ME: never here */
+/* Model Exchange (FMI 3.0 section 3.2) */
+#define MASK_EnterEventMode ST_CT_MODE
+#define MASK_UpdateDiscreteStates ST_EVENT_MODE
+#define MASK_EnterContinuousTimeMode ST_EVENT_MODE
+#define MASK_CompletedIntegratorStep ST_CT_MODE
+#define MASK_SetTime (ST_EVENT_MODE | ST_CT_MODE)
+#define MASK_SetContinuousStates ST_CT_MODE
+#define MASK_GetStates (ST_INIT_MODE | ST_EVENT_MODE | ST_CT_MODE | ST_TERMINATED | ST_ERROR)
+#define MASK_None 0 /* configuration mode, clocks, scheduled execution: never here */
 
 enum { LOG_ERROR = 1 << 0, LOG_WARNING = 1 << 1, LOG_CALLS = 1 << 2 };
 static const char *const log_category_names[] = {"logStatusError", "logStatusWarning", "logCalls"};
@@ -123,6 +143,7 @@ typedef struct Snapshot Snapshot;
 
 typedef struct Instance {
     unsigned int magic; /* RNS_INSTANCE_TAG; first member */
+    int me;             /* 1: a Model Exchange instance, 0: Co-Simulation */
     ModelData d;
     Snapshot *states;
     char name[RNS_NAME_MAX];
@@ -133,6 +154,7 @@ typedef struct Instance {
     double x_a[CFG_DIM(NX)], x_b[CFG_DIM(NX)];
     double y_tmp[CFG_DIM(NY)];
     double du[CFG_DIM(NU)], dp[CFG_DIM(NP)], dy[CFG_DIM(NY)];
+    double xdot[CFG_DIM(NXC)], dx[CFG_DIM(NX)], xbar[CFG_DIM(NX)], dz[CFG_DIM(NXC + NY)];
     const casadi_real *arg[CFG_DIM(CFG3_SZ_ARG)];
     casadi_real *res[CFG_DIM(CFG3_SZ_RES)];
     casadi_int iw[CFG_DIM(CFG3_SZ_IW)];
@@ -191,6 +213,8 @@ static const char *state_name(int state)
     case ST_STEP_MODE: return "StepMode";
     case ST_TERMINATED: return "Terminated";
     case ST_ERROR: return "error";
+    case ST_EVENT_MODE: return "EventMode";
+    case ST_CT_MODE: return "ContinuousTimeMode";
     default: return "unknown";
     }
 }
@@ -277,8 +301,20 @@ static int call_fn(Instance *S, CasadiFn fn, int n_in, const double *in0, const 
         S->arg[i] = in[i];
     S->res[0] = out0;
     S->res[1] = out1;
+    S->res[2] = NULL;
     return fn(S->arg, S->res, S->iw, S->w, 0);
 }
+
+#if CFG_HAS_ME
+/* Five inputs, three outputs (the Model Exchange adjoint). */
+static int call_fn3(Instance *S, CasadiFn fn, const double *in0, const double *in1, const double *in2,
+                    const double *in3, const double *in4, double *out0, double *out1, double *out2)
+{
+    S->arg[0] = in0; S->arg[1] = in1; S->arg[2] = in2; S->arg[3] = in3; S->arg[4] = in4;
+    S->res[0] = out0; S->res[1] = out1; S->res[2] = out2;
+    return fn(S->arg, S->res, S->iw, S->w, 0);
+}
+#endif
 
 static void set_start_values(Instance *S)
 {
@@ -340,6 +376,30 @@ static fmi3Status ensure_y(Instance *S, const char *fname)
     return fmi3OK;
 }
 
+/* S->xdot = deriv(x, u, p, t): the derivatives of the continuous states x[0 .. NXC-1]. */
+static fmi3Status compute_xdot(Instance *S, const char *fname)
+{
+#if NXC > 0
+    int i;
+    if (ensure_x(S, fname) != fmi3OK)
+        return fmi3Error;
+    if (call_fn(S, CFG_FN_DERIV, 4, S->d.x, S->d.u, S->d.p, &S->d.time, NULL, NULL, S->xdot, NULL) != 0) {
+        LOG_ERR(S, "%s: the model's derivative function failed at t = %g", fname, S->d.time);
+        return fmi3Error;
+    }
+    for (i = 0; i < NXC; i++)
+        if (!isfinite(S->xdot[i])) {
+            LOG_ERR(S, "%s: the model gave a non-finite derivative of continuous state %d at t = %.17g", fname,
+                    i, S->d.time);
+            return fmi3Error;
+        }
+#else
+    (void)S;
+    (void)fname;
+#endif
+    return fmi3OK;
+}
+
 /* The FMI 3.0 variable of vr, of the given access type, or NULL (logged). */
 static const Cfg3Variable *lookup(Instance *S, const char *fname, fmi3ValueReference vr, Cfg3Type type)
 {
@@ -374,8 +434,13 @@ static int check_count(Instance *S, const char *fname, const fmi3ValueReference 
 static int settable(Instance *S, const char *fname, const Cfg3Variable *w)
 {
     const CfgVariable *v;
+    if (w->first == -1) {
+        LOG_ERR(S, "%s: time is the independent variable and cannot be set%s", fname,
+                S->me ? " (fmi3SetTime)" : " in co-simulation");
+        return 0;
+    }
     if (w->first < 0) {
-        LOG_ERR(S, "%s: time is the independent variable and cannot be set in co-simulation", fname);
+        LOG_ERR(S, "%s: %s is a state derivative and cannot be set", fname, w->name);
         return 0;
     }
     v = &cfg_vars[w->first];
@@ -386,6 +451,11 @@ static int settable(Instance *S, const char *fname, const Cfg3Variable *w)
     if (v->kind == CFG_KIND_PARAMETER && v->variability == CFG_VAR_FIXED &&
         !(S->d.state & (ST_INSTANTIATED | ST_INIT_MODE))) {
         LOG_ERR(S, "%s: %s is a fixed parameter and cannot be set after initialization", fname, w->name);
+        return 0;
+    }
+    if (v->kind == CFG_KIND_PARAMETER && S->d.state == ST_CT_MODE) {
+        LOG_ERR(S, "%s: %s is a tunable parameter: set it in Event Mode, not in Continuous-Time Mode (FMI 3.0 "
+                   "section 3.2)", fname, w->name);
         return 0;
     }
     return 1;
@@ -470,22 +540,28 @@ static fmi3Status get_values(Instance *S, const char *fname, const fmi3ValueRefe
 {
     size_t i, k = 0;
     unsigned int j;
-    int need_y = 0;
+    int need_y = 0, need_xdot = 0;
     for (i = 0; i < nvr; i++) {
         const Cfg3Variable *w = lookup(S, fname, vr[i], type);
         if (w == NULL)
             return fmi3Error;
         if (w->first >= 0 && cfg_vars[w->first].kind == CFG_KIND_OUTPUT)
             need_y = 1;
+        if (w->first == -2)
+            need_xdot = 1;
     }
     if (!check_count(S, fname, vr, nvr, nValues, "nValues"))
         return fmi3Error;
     if (need_y && ensure_y(S, fname) != fmi3OK)
         return fmi3Error;
+    if (need_xdot && compute_xdot(S, fname) != fmi3OK)
+        return fmi3Error;
     for (i = 0; i < nvr; i++) {
         const Cfg3Variable *w = &cfg3_vars[vr[i]];
         for (j = 0; j < w->count; j++, k++) {
-            double v = w->first < 0 ? S->d.time : get_row(S, &cfg_vars[w->first + (int)j]);
+            double v = w->first == -1 ? S->d.time
+                       : w->first == -2 ? S->xdot[w->xc + (int)j]
+                                        : get_row(S, &cfg_vars[w->first + (int)j]);
             switch (type) {
             case CFG3_FLOAT64: ((fmi3Float64 *)values)[k] = v; break;
             case CFG3_INT32: ((fmi3Int32 *)values)[k] = (fmi3Int32)floor(v + 0.5); break;
@@ -578,33 +654,17 @@ static void log_early(fmi3LogMessageCallback logger, fmi3InstanceEnvironment env
     logger(env, fmi3Error, "logStatusError", msg);
 }
 
-fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
-                                         fmi3String resourcePath, fmi3Boolean visible,
-                                         fmi3Boolean loggingOn, fmi3Boolean eventModeUsed,
-                                         fmi3Boolean earlyReturnAllowed,
-                                         const fmi3ValueReference requiredIntermediateVariables[],
-                                         size_t nRequiredIntermediateVariables,
-                                         fmi3InstanceEnvironment instanceEnvironment,
-                                         fmi3LogMessageCallback logMessage,
-                                         fmi3IntermediateUpdateCallback intermediateUpdate)
+/* The checks every instantiation makes (why: a refusal of the caller's own, or NULL), then the instance. */
+static Instance *new_instance(const char *fname, fmi3String instanceName, fmi3String instantiationToken,
+                              fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
+                              fmi3LogMessageCallback logMessage, int me, const char *why)
 {
-    const char *fname = "fmi3InstantiateCoSimulation";
     Instance *S;
     size_t i;
-    const char *why = NULL;
-    (void)resourcePath;       /* no resources */
-    (void)visible;            /* no user interface */
-    (void)earlyReturnAllowed; /* doStep never returns early */
-    (void)intermediateUpdate; /* providesIntermediateUpdate = false */
-    (void)requiredIntermediateVariables;
     if (instanceName == NULL || instanceName[0] == '\0')
         why = "instanceName is NULL or empty";
     else if (instantiationToken == NULL || strcmp(instantiationToken, CFG_GUID) != 0)
         why = "the instantiationToken does not match the one of this binary (" CFG_GUID ")";
-    else if (eventModeUsed)
-        why = "eventModeUsed = true, but this FMU has no event mode (hasEventMode = false)";
-    else if (nRequiredIntermediateVariables > 0)
-        why = "requiredIntermediateVariables given, but this FMU provides no intermediate update";
     if (why != NULL) {
         log_early(logMessage, instanceEnvironment, fname, why);
         return NULL;
@@ -615,6 +675,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
         return NULL;
     }
     S->magic = RNS_INSTANCE_TAG;
+    S->me = me;
     S->states = NULL;
     for (i = 0; i + 1 < RNS_NAME_MAX && instanceName[i] != '\0'; i++)
         S->name[i] = instanceName[i];
@@ -633,8 +694,10 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     for (i = 0; i < (size_t)NV3; i++) {
         const Cfg3Variable *w = &cfg3_vars[i];
         int bad = w->vr != i || w->count == 0 ||
-                  (w->first < 0 ? (w->count != 1 || w->type != CFG3_FLOAT64)
-                                : (w->first + (long)w->count > (long)NV));
+                  (w->first == -1 ? (w->count != 1 || w->type != CFG3_FLOAT64)
+                   : w->first == -2 ? (w->xc < 0 || w->xc + (long)w->count > (long)NXC)
+                   : (w->first < 0 || w->first + (long)w->count > (long)NV ||
+                      (w->xc >= 0 && w->xc + (long)w->count > (long)NXC)));
         if (!bad && w->first >= 0) {
             unsigned int j;
             for (j = 1; j < w->count; j++)
@@ -660,16 +723,46 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     return S;
 }
 
+fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
+                                         fmi3String resourcePath, fmi3Boolean visible,
+                                         fmi3Boolean loggingOn, fmi3Boolean eventModeUsed,
+                                         fmi3Boolean earlyReturnAllowed,
+                                         const fmi3ValueReference requiredIntermediateVariables[],
+                                         size_t nRequiredIntermediateVariables,
+                                         fmi3InstanceEnvironment instanceEnvironment,
+                                         fmi3LogMessageCallback logMessage,
+                                         fmi3IntermediateUpdateCallback intermediateUpdate)
+{
+    const char *why = NULL;
+    (void)resourcePath;       /* no resources */
+    (void)visible;            /* no user interface */
+    (void)earlyReturnAllowed; /* doStep never returns early */
+    (void)intermediateUpdate; /* providesIntermediateUpdate = false */
+    (void)requiredIntermediateVariables;
+    if (eventModeUsed)
+        why = "eventModeUsed = true, but this FMU has no event mode in co-simulation (hasEventMode = false)";
+    else if (nRequiredIntermediateVariables > 0)
+        why = "requiredIntermediateVariables given, but this FMU provides no intermediate update";
+    return new_instance("fmi3InstantiateCoSimulation", instanceName, instantiationToken, loggingOn,
+                        instanceEnvironment, logMessage, 0, why);
+}
+
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
                                           fmi3String resourcePath, fmi3Boolean visible,
                                           fmi3Boolean loggingOn,
                                           fmi3InstanceEnvironment instanceEnvironment,
                                           fmi3LogMessageCallback logMessage)
 {
-    (void)instanceName; (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
+    (void)resourcePath; (void)visible;
+#if CFG_HAS_ME
+    return new_instance("fmi3InstantiateModelExchange", instanceName, instantiationToken, loggingOn,
+                        instanceEnvironment, logMessage, 1, NULL);
+#else
+    (void)instanceName; (void)instantiationToken; (void)loggingOn;
     log_early(logMessage, instanceEnvironment, "fmi3InstantiateModelExchange",
               "this FMI 3.0 FMU implements Co-Simulation only");
     return NULL;
+#endif
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String instantiationToken,
@@ -739,14 +832,26 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
         return st;
     }
     S->d.last_successful_time = S->d.time;
-    S->d.state = ST_STEP_MODE; /* eventModeUsed is false (checked at instantiation) */
+    /* co-simulation: eventModeUsed is false (checked at instantiation); Model Exchange: Event Mode */
+    S->d.state = S->me ? ST_EVENT_MODE : ST_STEP_MODE;
     return fmi3OK;
 }
 
+/* A Model Exchange function called on a co-simulation instance: refused. */
+#define ME_ONLY(fname)                                                                          \
+    do {                                                                                        \
+        if (!S->me) {                                                                           \
+            LOG_ERR(S, "%s: a Model Exchange function, but this instance is Co-Simulation", fname); \
+            return fmi3Error;                                                                   \
+        }                                                                                       \
+    } while (0)
+
 fmi3Status fmi3EnterEventMode(fmi3Instance instance)
 {
-    BEGIN("fmi3EnterEventMode", MASK_None);
-    return fmi3Error; /* not reached */
+    BEGIN("fmi3EnterEventMode", MASK_EnterEventMode);
+    ME_ONLY("fmi3EnterEventMode");
+    S->d.state = ST_EVENT_MODE;
+    return fmi3OK;
 }
 
 fmi3Status fmi3Terminate(fmi3Instance instance)
@@ -994,85 +1099,193 @@ fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance)
     NOT_SUPPORTED("fmi3EvaluateDiscreteStates", "providesEvaluateDiscreteStates = false");
 }
 
+/* Model Exchange, Event Mode: the discrete states x[NXC ..] become update(x, u, p, t)[NXC ..] (the
+ * plants: the torque held for the outputs of "the torque of the last step"). One pass settles them:
+ * discreteStatesNeedUpdate is false; no time events, no state events. */
 fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate,
                                     fmi3Boolean *terminateSimulation,
                                     fmi3Boolean *nominalsOfContinuousStatesChanged,
                                     fmi3Boolean *valuesOfContinuousStatesChanged,
                                     fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime)
 {
-    BEGIN("fmi3UpdateDiscreteStates", MASK_None);
-    (void)discreteStatesNeedUpdate; (void)terminateSimulation; (void)nominalsOfContinuousStatesChanged;
-    (void)valuesOfContinuousStatesChanged; (void)nextEventTimeDefined; (void)nextEventTime;
-    return fmi3Error; /* not reached: no event mode */
+    const char *fname = "fmi3UpdateDiscreteStates";
+    BEGIN("fmi3UpdateDiscreteStates", MASK_UpdateDiscreteStates);
+    ME_ONLY(fname);
+    NEED(discreteStatesNeedUpdate, 1, fname, "discreteStatesNeedUpdate");
+    NEED(terminateSimulation, 1, fname, "terminateSimulation");
+    NEED(nominalsOfContinuousStatesChanged, 1, fname, "nominalsOfContinuousStatesChanged");
+    NEED(valuesOfContinuousStatesChanged, 1, fname, "valuesOfContinuousStatesChanged");
+    NEED(nextEventTimeDefined, 1, fname, "nextEventTimeDefined");
+    NEED(nextEventTime, 1, fname, "nextEventTime");
+#if CFG_HAS_ME
+    if (NX > NXC) {
+        int i;
+        if (ensure_x(S, fname) != fmi3OK)
+            return fmi3Error;
+        if (call_fn(S, CFG_FN_UPDATE, 4, S->d.x, S->d.u, S->d.p, &S->d.time, NULL, NULL, S->x_b, NULL) != 0) {
+            LOG_ERR(S, "%s: the model's update function failed at t = %g", fname, S->d.time);
+            return fmi3Error;
+        }
+        for (i = NXC; i < NX; i++)
+            if (!isfinite(S->x_b[i])) {
+                LOG_ERR(S, "%s: the model gave a non-finite discrete state at t = %.17g (nothing changed)", fname,
+                        S->d.time);
+                return fmi3Error;
+            }
+        for (i = NXC; i < NX; i++)
+            S->d.x[i] = S->x_b[i];
+        S->d.y_valid = 0;
+    }
+#endif
+    *discreteStatesNeedUpdate = fmi3False;
+    *terminateSimulation = fmi3False;
+    *nominalsOfContinuousStatesChanged = fmi3False;
+    *valuesOfContinuousStatesChanged = fmi3False;
+    *nextEventTimeDefined = fmi3False;
+    *nextEventTime = 0.0;
+    return fmi3OK;
 }
 
-/* ---------------------------------------- Model Exchange: not in this FMU */
+/* ------------------------------------------------------- Model Exchange */
 
-#define ME_ONLY(fname)                                                                    \
-    BEGIN(fname, ST_ANY);                                                                 \
-    LOG_ERR(S, "%s: a Model Exchange function, but this instance is Co-Simulation", fname); \
-    return fmi3Error
+#define NEED_SIZE(n, want, fname, what)                                                      \
+    do {                                                                                     \
+        if ((size_t)(n) != (size_t)(want)) {                                                 \
+            LOG_ERR(S, "%s: %s = %u, this FMU has %u", fname, what, (unsigned)(n), (unsigned)(want)); \
+            return fmi3Error;                                                                \
+        }                                                                                    \
+    } while (0)
 
-fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) { ME_ONLY("fmi3EnterContinuousTimeMode"); }
+fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance)
+{
+    BEGIN("fmi3EnterContinuousTimeMode", MASK_EnterContinuousTimeMode);
+    ME_ONLY("fmi3EnterContinuousTimeMode");
+    S->d.state = ST_CT_MODE;
+    return fmi3OK;
+}
 
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation)
 {
-    (void)noSetFMUStatePriorToCurrentPoint; (void)enterEventMode; (void)terminateSimulation;
+    BEGIN("fmi3CompletedIntegratorStep", MASK_CompletedIntegratorStep);
     ME_ONLY("fmi3CompletedIntegratorStep");
+    (void)noSetFMUStatePriorToCurrentPoint;
+    NEED(enterEventMode, 1, "fmi3CompletedIntegratorStep", "enterEventMode");
+    NEED(terminateSimulation, 1, "fmi3CompletedIntegratorStep", "terminateSimulation");
+    *enterEventMode = fmi3False; /* no step events */
+    *terminateSimulation = fmi3False;
+    return fmi3OK;
 }
 
 fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time)
 {
-    (void)time;
+    BEGIN("fmi3SetTime", MASK_SetTime);
     ME_ONLY("fmi3SetTime");
+    if (!isfinite(time)) {
+        LOG_ERR(S, "fmi3SetTime: time %g is not finite", time);
+        return fmi3Error;
+    }
+    if (time < S->d.start_time) {
+        LOG_ERR(S, "fmi3SetTime: time %.17g is before the start time %.17g", time, S->d.start_time);
+        return fmi3Error;
+    }
+    S->d.time = time;
+    S->d.y_valid = 0;
+    return fmi3OK;
 }
 
 fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[],
                                    size_t nContinuousStates)
 {
-    (void)continuousStates; (void)nContinuousStates;
+    size_t i;
+    BEGIN("fmi3SetContinuousStates", MASK_SetContinuousStates);
     ME_ONLY("fmi3SetContinuousStates");
+    NEED_SIZE(nContinuousStates, NXC, "fmi3SetContinuousStates", "nContinuousStates");
+    NEED(continuousStates, nContinuousStates, "fmi3SetContinuousStates", "continuousStates");
+    for (i = 0; i < nContinuousStates; i++)
+        if (!isfinite(continuousStates[i])) {
+            LOG_ERR(S, "fmi3SetContinuousStates: continuousStates[%u] = %g is not finite (nothing set)",
+                    (unsigned)i, continuousStates[i]);
+            return fmi3Error;
+        }
+    for (i = 0; i < nContinuousStates; i++)
+        S->d.x[i] = continuousStates[i];
+    S->d.x_valid = 1;
+    S->d.y_valid = 0;
+    return fmi3OK;
 }
 
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[],
                                              size_t nContinuousStates)
 {
-    (void)derivatives; (void)nContinuousStates;
+    size_t i;
+    BEGIN("fmi3GetContinuousStateDerivatives", MASK_GetStates);
     ME_ONLY("fmi3GetContinuousStateDerivatives");
+    NEED_SIZE(nContinuousStates, NXC, "fmi3GetContinuousStateDerivatives", "nContinuousStates");
+    NEED(derivatives, nContinuousStates, "fmi3GetContinuousStateDerivatives", "derivatives");
+    if (compute_xdot(S, "fmi3GetContinuousStateDerivatives") != fmi3OK)
+        return fmi3Error;
+    for (i = 0; i < nContinuousStates; i++)
+        derivatives[i] = S->xdot[i];
+    return fmi3OK;
 }
 
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[],
                                   size_t nEventIndicators)
 {
-    (void)eventIndicators; (void)nEventIndicators;
+    BEGIN("fmi3GetEventIndicators", MASK_GetStates);
     ME_ONLY("fmi3GetEventIndicators");
+    (void)eventIndicators;
+    /* no event indicators: the right-hand side is continuous in x (max(0, f) of the unilateral contact
+     * included) */
+    NEED_SIZE(nEventIndicators, 0, "fmi3GetEventIndicators", "nEventIndicators");
+    return fmi3OK;
 }
 
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[],
                                    size_t nContinuousStates)
 {
-    (void)continuousStates; (void)nContinuousStates;
+    size_t i;
+    BEGIN("fmi3GetContinuousStates", MASK_GetStates);
     ME_ONLY("fmi3GetContinuousStates");
+    NEED_SIZE(nContinuousStates, NXC, "fmi3GetContinuousStates", "nContinuousStates");
+    NEED(continuousStates, nContinuousStates, "fmi3GetContinuousStates", "continuousStates");
+    if (ensure_x(S, "fmi3GetContinuousStates") != fmi3OK)
+        return fmi3Error;
+    for (i = 0; i < nContinuousStates; i++)
+        continuousStates[i] = S->d.x[i];
+    return fmi3OK;
 }
 
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[],
                                              size_t nContinuousStates)
 {
-    (void)nominals; (void)nContinuousStates;
+    size_t i;
+    BEGIN("fmi3GetNominalsOfContinuousStates", ST_ANY);
     ME_ONLY("fmi3GetNominalsOfContinuousStates");
+    NEED_SIZE(nContinuousStates, NXC, "fmi3GetNominalsOfContinuousStates", "nContinuousStates");
+    NEED(nominals, nContinuousStates, "fmi3GetNominalsOfContinuousStates", "nominals");
+    for (i = 0; i < nContinuousStates; i++)
+        nominals[i] = 1.0; /* angles (rad) and velocities (rad/s) of order one */
+    return fmi3OK;
 }
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators)
 {
-    (void)nEventIndicators;
+    BEGIN("fmi3GetNumberOfEventIndicators", ST_ANY);
     ME_ONLY("fmi3GetNumberOfEventIndicators");
+    NEED(nEventIndicators, 1, "fmi3GetNumberOfEventIndicators", "nEventIndicators");
+    *nEventIndicators = 0;
+    return fmi3OK;
 }
 
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates)
 {
-    (void)nContinuousStates;
+    BEGIN("fmi3GetNumberOfContinuousStates", ST_ANY);
     ME_ONLY("fmi3GetNumberOfContinuousStates");
+    NEED(nContinuousStates, 1, "fmi3GetNumberOfContinuousStates", "nContinuousStates");
+    *nContinuousStates = NXC;
+    return fmi3OK;
 }
 
 fmi3Status fmi3ActivateModelPartition(fmi3Instance instance, fmi3ValueReference clockReference,
@@ -1160,6 +1373,11 @@ static int check_data(Instance *S, const char *fname, const ModelData *d)
     }
     if (d->state <= 0 || (st & ~(unsigned int)ST_ANY) != 0 || (st & (st - 1u)) != 0) {
         LOG_ERR(S, "%s: FMU state with an invalid state-machine state %d", fname, d->state);
+        return 0;
+    }
+    if (S->me ? (st & ST_STEP_MODE) != 0 : (st & (ST_EVENT_MODE | ST_CT_MODE)) != 0) {
+        LOG_ERR(S, "%s: FMU state in %s, a state of the other interface than this instance's (%s)", fname,
+                state_name(d->state), S->me ? "Model Exchange" : "Co-Simulation");
         return 0;
     }
     if (!all_finite(d->x, NX) || !all_finite(d->u, NU) || !all_finite(d->p, NP) || !all_finite(d->y, NY)) {
@@ -1433,11 +1651,22 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte seriali
 
 /* ------------------------------------------------------- partial derivatives */
 
-/* FMI 3.0 section 3.2.6 for co-simulation: unknowns are outputs, knowns are
- * inputs; in initialization mode (InitialUnknowns) also the parameters
- * (initial = "exact"), the derivative then going through x0 = init(p). Only
- * Float64 variables; seed and sensitivity hold the elements of the variables
- * named, in order. */
+/* FMI 3.0 section 3.2.6 (fmi3GetDirectionalDerivative, fmi3GetAdjointDerivative), Float64 only; seed and
+ * sensitivity hold the elements of the variables named, in order.
+ * Co-Simulation: unknowns are outputs, knowns inputs; in Initialization Mode (InitialUnknowns) also the
+ * parameters (initial = "exact"), the derivative then going through x0 = init(p).
+ * Model Exchange: unknowns are outputs and state derivatives der(...), knowns inputs and continuous states
+ * (after initialization) or inputs and parameters (Initialization Mode, through x = init(p)); the
+ * functions are those of [dx_c/dt; y] (CFG_FN_ME_DDER/_DDER0 forward, CFG3_FN_ME_ADER/_ADER0 reverse). */
+
+/* Where element j of unknown variable w lives in dz = [dx_c/dt; y] (ME) or dy (CS). */
+static int unknown_slot(const Instance *S, const Cfg3Variable *w, unsigned int j)
+{
+    if (w->first == -2)
+        return w->xc + (int)j;
+    return (S->me ? NXC : 0) + (int)cfg_vars[w->first + (int)j].index;
+}
+
 static int check_unknowns(Instance *S, const char *fname, const fmi3ValueReference unknowns[],
                           size_t nUnknowns)
 {
@@ -1445,13 +1674,29 @@ static int check_unknowns(Instance *S, const char *fname, const fmi3ValueReferen
     for (i = 0; i < nUnknowns; i++) {
         fmi3ValueReference vr = unknowns[i];
         const Cfg3Variable *w = vr < (fmi3ValueReference)NV3 ? &cfg3_vars[vr] : NULL;
-        if (w == NULL || w->first < 0 || w->type != CFG3_FLOAT64 ||
-            cfg_vars[w->first].kind != CFG_KIND_OUTPUT) {
-            LOG_ERR(S, "%s: unknowns[%u] = %u is not a Float64 output", fname, (unsigned)i, (unsigned)vr);
+        int ok = w != NULL && w->type == CFG3_FLOAT64 &&
+                 ((w->first >= 0 && cfg_vars[w->first].kind == CFG_KIND_OUTPUT) || (S->me && w->first == -2));
+        if (!ok) {
+            LOG_ERR(S, "%s: unknowns[%u] = %u is not a Float64 output%s", fname, (unsigned)i, (unsigned)vr,
+                    S->me ? " or state derivative" : "");
             return 0;
         }
     }
     return 1;
+}
+
+/* 0: input, 1: parameter (initialization mode), 2: continuous state (ME, after initialization) */
+static int known_kind(const Instance *S, const Cfg3Variable *w, int init_mode)
+{
+    if (w->first < 0 || w->type != CFG3_FLOAT64)
+        return -1;
+    if (cfg_vars[w->first].kind == CFG_KIND_INPUT)
+        return 0;
+    if (init_mode && cfg_vars[w->first].kind == CFG_KIND_PARAMETER)
+        return 1;
+    if (S->me && !init_mode && w->xc >= 0)
+        return 2;
+    return -1;
 }
 
 static int check_knowns(Instance *S, const char *fname, const fmi3ValueReference knowns[], size_t nKnowns,
@@ -1461,12 +1706,9 @@ static int check_knowns(Instance *S, const char *fname, const fmi3ValueReference
     for (i = 0; i < nKnowns; i++) {
         fmi3ValueReference vr = knowns[i];
         const Cfg3Variable *w = vr < (fmi3ValueReference)NV3 ? &cfg3_vars[vr] : NULL;
-        int ok = w != NULL && w->first >= 0 && w->type == CFG3_FLOAT64 &&
-                 (cfg_vars[w->first].kind == CFG_KIND_INPUT ||
-                  (init_mode && cfg_vars[w->first].kind == CFG_KIND_PARAMETER));
-        if (!ok) {
+        if (w == NULL || known_kind(S, w, init_mode) < 0) {
             LOG_ERR(S, "%s: knowns[%u] = %u is not a Float64 input%s", fname, (unsigned)i, (unsigned)vr,
-                    init_mode ? " or parameter" : "");
+                    init_mode ? " or parameter" : S->me ? " or continuous state" : "");
             return 0;
         }
     }
@@ -1479,9 +1721,10 @@ fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueRe
                                         size_t nSensitivity)
 {
     const char *fname = "fmi3GetDirectionalDerivative";
-    int init_mode;
+    int init_mode, rc;
     size_t i, k;
     unsigned int j;
+    double *out;
     BEGIN("fmi3GetDirectionalDerivative", MASK_Derivative);
     NEED(unknowns, nUnknowns, fname, "unknowns");
     NEED(knowns, nKnowns, fname, "knowns");
@@ -1495,35 +1738,52 @@ fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueRe
         return fmi3Error;
     memset(S->du, 0, sizeof S->du);
     memset(S->dp, 0, sizeof S->dp);
+    memset(S->dx, 0, sizeof S->dx);
     for (i = 0, k = 0; i < nKnowns; i++) {
         const Cfg3Variable *w = &cfg3_vars[knowns[i]];
+        int kind = known_kind(S, w, init_mode);
         for (j = 0; j < w->count; j++, k++) {
             const CfgVariable *v = &cfg_vars[w->first + (int)j];
             if (!isfinite(seed[k])) {
                 LOG_ERR(S, "%s: seed[%u] is not finite", fname, (unsigned)k);
                 return fmi3Error;
             }
-            if (v->kind == CFG_KIND_INPUT)
+            if (kind == 0)
                 S->du[v->index] += seed[k];
-            else
+            else if (kind == 1)
                 S->dp[v->index] += seed[k];
+            else
+                S->dx[w->xc + (int)j] += seed[k];
         }
     }
     if (nUnknowns == 0)
         return fmi3OK;
     if (!init_mode && ensure_x(S, fname) != fmi3OK)
         return fmi3Error;
-    if (call_fn(S, init_mode ? CFG_FN_DDER0 : CFG_FN_DDER, 6, S->d.x, S->d.u, S->d.p, &S->d.time, S->du,
-                S->dp, S->dy, NULL) != 0) {
+#if CFG_HAS_ME
+    if (S->me) {
+        out = S->dz;
+        rc = init_mode ? call_fn(S, CFG_FN_ME_DDER0, 6, S->d.x, S->d.u, S->d.p, &S->d.time, S->du, S->dp, out,
+                                 NULL)
+                       : call_fn(S, CFG_FN_ME_DDER, 6, S->d.x, S->d.u, S->d.p, &S->d.time, S->dx, S->du, out,
+                                 NULL);
+    } else
+#endif
+    {
+        out = S->dy;
+        rc = call_fn(S, init_mode ? CFG_FN_DDER0 : CFG_FN_DDER, 6, S->d.x, S->d.u, S->d.p, &S->d.time, S->du,
+                     S->dp, out, NULL);
+    }
+    if (rc != 0) {
         LOG_ERR(S, "%s: the model's derivative function failed", fname);
         return fmi3Error;
     }
     for (i = 0, k = 0; i < nUnknowns; i++) {
         const Cfg3Variable *w = &cfg3_vars[unknowns[i]];
         for (j = 0; j < w->count; j++, k++) {
-            double v = S->dy[cfg_vars[w->first + (int)j].index];
+            double v = out[unknown_slot(S, w, j)];
             if (!isfinite(v)) {
-                LOG_ERR(S, "%s: non-finite derivative of %s", fname, cfg_vars[w->first + (int)j].name);
+                LOG_ERR(S, "%s: non-finite derivative of %s", fname, w->name);
                 return fmi3Error;
             }
             sensitivity[k] = v;
@@ -1532,17 +1792,18 @@ fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueRe
     return fmi3OK;
 }
 
-/* sensitivity = (d unknowns / d knowns)^T seed: seed has the unknowns' elements,
- * sensitivity the knowns' (CasADi reverse mode, CFG3_FN_ADER/ADER0). */
+/* sensitivity = (d unknowns / d knowns)^T seed: seed has the unknowns' elements, sensitivity the
+ * knowns' (CasADi reverse mode). */
 fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[],
                                     size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns,
                                     const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[],
                                     size_t nSensitivity)
 {
     const char *fname = "fmi3GetAdjointDerivative";
-    int init_mode;
+    int init_mode, rc;
     size_t i, k;
     unsigned int j;
+    double *bar;
     BEGIN("fmi3GetAdjointDerivative", MASK_Derivative);
     NEED(unknowns, nUnknowns, fname, "unknowns");
     NEED(knowns, nKnowns, fname, "knowns");
@@ -1554,6 +1815,8 @@ fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueRefere
     if (!check_count(S, fname, unknowns, nUnknowns, nSeed, "nSeed") ||
         !check_count(S, fname, knowns, nKnowns, nSensitivity, "nSensitivity"))
         return fmi3Error;
+    bar = S->me ? S->dz : S->dy;
+    memset(S->dz, 0, sizeof S->dz);
     memset(S->dy, 0, sizeof S->dy);
     for (i = 0, k = 0; i < nUnknowns; i++) {
         const Cfg3Variable *w = &cfg3_vars[unknowns[i]];
@@ -1562,23 +1825,34 @@ fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueRefere
                 LOG_ERR(S, "%s: seed[%u] is not finite", fname, (unsigned)k);
                 return fmi3Error;
             }
-            S->dy[cfg_vars[w->first + (int)j].index] += seed[k];
+            bar[unknown_slot(S, w, j)] += seed[k];
         }
     }
     if (nKnowns == 0)
         return fmi3OK;
     if (!init_mode && ensure_x(S, fname) != fmi3OK)
         return fmi3Error;
-    if (call_fn(S, init_mode ? CFG3_FN_ADER0 : CFG3_FN_ADER, 5, S->d.x, S->d.u, S->d.p, &S->d.time, S->dy,
-                NULL, S->du, S->dp) != 0) {
+    memset(S->xbar, 0, sizeof S->xbar);
+#if CFG_HAS_ME
+    if (S->me)
+        rc = init_mode ? call_fn(S, CFG3_FN_ME_ADER0, 5, S->d.x, S->d.u, S->d.p, &S->d.time, bar, NULL, S->du,
+                                 S->dp)
+                       : call_fn3(S, CFG3_FN_ME_ADER, S->d.x, S->d.u, S->d.p, &S->d.time, bar, S->xbar, S->du,
+                                  S->dp);
+    else
+#endif
+        rc = call_fn(S, init_mode ? CFG3_FN_ADER0 : CFG3_FN_ADER, 5, S->d.x, S->d.u, S->d.p, &S->d.time, bar,
+                     NULL, S->du, S->dp);
+    if (rc != 0) {
         LOG_ERR(S, "%s: the model's adjoint function failed", fname);
         return fmi3Error;
     }
     for (i = 0, k = 0; i < nKnowns; i++) {
         const Cfg3Variable *w = &cfg3_vars[knowns[i]];
+        int kind = known_kind(S, w, init_mode);
         for (j = 0; j < w->count; j++, k++) {
             const CfgVariable *v = &cfg_vars[w->first + (int)j];
-            double val = v->kind == CFG_KIND_INPUT ? S->du[v->index] : S->dp[v->index];
+            double val = kind == 0 ? S->du[v->index] : kind == 1 ? S->dp[v->index] : S->xbar[w->xc + (int)j];
             if (!isfinite(val)) {
                 LOG_ERR(S, "%s: non-finite adjoint for %s", fname, v->name);
                 return fmi3Error;

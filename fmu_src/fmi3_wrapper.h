@@ -6,7 +6,9 @@
  * with <Dimension>), of the FMI 2.0 variable table of model_config.h, whose row
  * types are those of fmi2_wrapper.h (CfgVariable: kind, index into p/u/y, type,
  * variability, start, min, max). Value reference 0 is the independent variable
- * time (first = -1). Portable C99.
+ * time (first = -1). With Model Exchange the variables der(<state>) (first = -2)
+ * follow, each the derivative of a state variable (xc: the index in x_c and
+ * dx_c/dt of its first element). Portable C99.
  */
 #ifndef RNSFMU_FMI3_WRAPPER_H
 #define RNSFMU_FMI3_WRAPPER_H
@@ -23,9 +25,11 @@ typedef enum {
 
 typedef struct {
     unsigned int vr;     /* FMI 3.0 value reference (== position in CFG3_VARIABLES) */
-    int first;           /* first row of CFG_VARIABLES, -1 for time */
+    int first;           /* first row of CFG_VARIABLES; -1: time; -2: a der() variable (Model Exchange) */
     unsigned int count;  /* number of elements (rows first .. first + count - 1) */
     Cfg3Type type;
+    int xc;              /* a continuous state: its first index in x_c; a der() variable: in dx_c/dt;
+                            else -1 */
     const char *name;
 } Cfg3Variable;
 

@@ -24,7 +24,15 @@ The FMI 3.0 FMU is built from the same :class:`FmuSpec`, the same generated CasA
   generated into ``<id>_adjoint.c`` with the project's codegen options (own symbol prefix).
   The directional derivatives are the FMI 2.0 FMU's ``<id>_dder``/``<id>_dder0``.
 
-No clocks, no event mode (``hasEventMode="false"``), Co-Simulation only.
+* **Model Exchange** (``spec.model_exchange``, FMI 3.0 section 3): ``<ModelExchange>`` beside
+  ``<CoSimulation>`` in the same FMU; the continuous states x_c are the output variables of
+  ``spec.state_variables`` grouped as above (the plant: the arrays ``theta``, ``theta_dot``),
+  each with a local ``der(<name>)`` of the same shape (``derivative`` = its VR; VRs after the
+  other variables), ``<ContinuousStateDerivative>`` and ``<InitialUnknown>`` entries from
+  mdesc.me_dependencies; the adjoint of [dx_c/dt; y] w.r.t. (x, u, p) is ``<id>_me_ader`` /
+  ``<id>_me_ader0``. No event indicators, no clocks.
+
+No clocks; co-simulation without event mode (``hasEventMode="false"``).
 """
 from __future__ import annotations
 
@@ -48,6 +56,7 @@ TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
 C_TYPES3 = {"Float64": "CFG3_FLOAT64", "Int32": "CFG3_INT32", "Boolean": "CFG3_BOOLEAN",
             "Enumeration": "CFG3_ENUMERATION"}
 ADJOINT_POINTS = ("ader", "ader0")
+ME_ADJOINT_POINTS = ("me_ader", "me_ader0")
 # The preprocessor definition of the standard fmi3Functions.h that makes source FMUs link together.
 PREFIX_MACRO = "FMI3_FUNCTION_PREFIX"
 
@@ -62,10 +71,16 @@ class Var3:
     rows: list[Row]
     type: str                 # Float64 | Int32 | Boolean | Enumeration
     array: bool
+    xc: int = -1              # a continuous state: its first index in x_c; a der() variable: in dx_c/dt
+    der_of: "Var3 | None" = None   # a der() variable: the state variable it is the derivative of
 
     @property
     def kind(self) -> str:
-        return self.rows[0].kind
+        return "local" if self.der_of is not None else self.rows[0].kind
+
+    @property
+    def count(self) -> int:
+        return len(self.rows)
 
     @property
     def var(self):
@@ -73,6 +88,8 @@ class Var3:
 
     @property
     def description(self) -> str:
+        if self.der_of is not None:
+            return f"time derivative of {self.der_of.name}"
         if not self.array:
             return self.var.description
         texts = [re.sub(rf",? (joint|element) {k}$", "", r.var.description)
@@ -128,6 +145,35 @@ def vr_of_rows(vars3: list[Var3]) -> dict[int, int]:
     return {r.vr: v.vr for v in vars3 for r in v.rows}
 
 
+def states3(spec: FmuSpec, table: list[Row], vars3: list[Var3]) -> list[Var3]:
+    """Model Exchange: mark the state variables (xc) and return their der() variables (VRs after vars3).
+
+    Every FMI 3.0 variable holding a state must be a run of whole consecutive entries of x_c."""
+    if not spec.model_exchange or not spec.state_variables:
+        return []
+    pos = {name: i for i, name in enumerate(spec.state_variables)}
+    ders = []
+    for v in vars3:
+        idx = [pos.get(r.var.name) for r in v.rows]
+        if all(i is None for i in idx):
+            continue
+        if any(i is None for i in idx) or idx != list(range(idx[0], idx[0] + len(idx))):
+            raise SpecError(f"FMI 3.0 variable {v.name}: its elements are not consecutive continuous states "
+                            f"(state_variables {list(spec.state_variables)})")
+        v.xc = idx[0]
+    nxt = len(vars3) + 1
+    for v in sorted((v for v in vars3 if v.xc >= 0), key=lambda v: v.xc):
+        unit = codegen.DERIVATIVE_UNITS.get(v.var.unit, f"{v.var.unit}/s")
+        rows = [Row(-1, "local", v.xc + k, codegen.Variable(f"der({r.var.name})", None, unit, ""), "continuous")
+                for k, r in enumerate(v.rows)]
+        ders.append(Var3(nxt, f"der({v.name})", rows, "Float64", v.array, v.xc, v))
+        nxt += 1
+    if sum(d.count for d in ders) != spec.n_cstates:
+        raise SpecError(f"{spec.n_cstates} continuous states, but the state variables hold "
+                        f"{sum(d.count for d in ders)} elements")
+    return ders
+
+
 def _num(x, typ: str) -> str:
     if typ in ("Int32", "Enumeration"):
         return str(int(x))
@@ -146,6 +192,20 @@ def model_description3(spec: FmuSpec, table: list[Row], vars3: list[Var3], token
         attrs["generationDateAndTime"] = generation_date_and_time
     attrs["variableNamingConvention"] = "structured"
     root = ET.Element("fmiModelDescription", attrs)
+    ders = states3(spec, table, vars3)
+    if spec.model_exchange:
+        ET.SubElement(root, "ModelExchange", {
+            "modelIdentifier": mid,
+            "needsExecutionTool": "false",
+            "canBeInstantiatedOnlyOncePerProcess": "false",
+            "canGetAndSetFMUState": "true",
+            "canSerializeFMUState": "true",
+            "providesDirectionalDerivatives": "true",
+            "providesAdjointDerivatives": "true",
+            "providesPerElementDependencies": "false",
+            "needsCompletedIntegratorStep": "false",  # fmi3CompletedIntegratorStep does nothing
+            "providesEvaluateDiscreteStates": "false",
+        })
     ET.SubElement(root, "CoSimulation", {
         "modelIdentifier": mid,
         "needsExecutionTool": "false",
@@ -165,7 +225,8 @@ def model_description3(spec: FmuSpec, table: list[Row], vars3: list[Var3], token
     })
     enums = enumerations(spec)
     # "s": the unit of time
-    units = sorted({r.var.unit for r in table if r.var.type == "Real" and r.var.unit} | {"s"})
+    units = sorted({r.var.unit for r in table if r.var.type == "Real" and r.var.unit} | {"s"}
+                   | {d.rows[0].var.unit for d in ders if d.rows[0].var.unit})
     for r in table:
         if r.var.type != "Real" and r.var.unit not in ("", "1"):
             raise SpecError(f"{r.var.name}: only Real variables have a unit (got {r.var.unit!r} on a {r.var.type})")
@@ -217,10 +278,21 @@ def model_description3(spec: FmuSpec, table: list[Row], vars3: list[Var3], token
         el = ET.SubElement(mv, v.type, a)
         if v.array:
             ET.SubElement(el, "Dimension", {"start": str(len(v.rows))})
+    for d in ders:
+        a = {"name": d.name, "valueReference": str(d.vr), "description": d.description, "causality": "local",
+             "variability": "continuous", "derivative": str(d.der_of.vr)}
+        if d.rows[0].var.unit:
+            a["unit"] = d.rows[0].var.unit
+        el = ET.SubElement(mv, "Float64", a)
+        if d.array:
+            ET.SubElement(el, "Dimension", {"start": str(d.count)})
 
-    run, init = mdesc.dependencies(spec)
     to3 = vr_of_rows(vars3)
-    # mdesc.dependencies: output index -> 1-based ScalarVariable indices (= FMI 2.0 VR + 1)
+    # mdesc.(me_)dependencies: index in y (or x_c) -> 1-based ScalarVariable indices (= FMI 2.0 VR + 1)
+    if spec.model_exchange:
+        run, drun, init, dinit = mdesc.me_dependencies(spec, table)
+    else:
+        (run, init), drun, dinit = mdesc.dependencies(spec), {}, {}
     ms = ET.SubElement(root, "ModelStructure")
     outs = [v for v in vars3 if v.kind == "output"]
 
@@ -232,8 +304,12 @@ def model_description3(spec: FmuSpec, table: list[Row], vars3: list[Var3], token
 
     for v in outs:
         ET.SubElement(ms, "Output", {"valueReference": str(v.vr), "dependencies": deps(run, v)})
+    for d in ders:
+        ET.SubElement(ms, "ContinuousStateDerivative", {"valueReference": str(d.vr), "dependencies": deps(drun, d)})
     for v in outs:
         ET.SubElement(ms, "InitialUnknown", {"valueReference": str(v.vr), "dependencies": deps(init, v)})
+    for d in ders:
+        ET.SubElement(ms, "InitialUnknown", {"valueReference": str(d.vr), "dependencies": deps(dinit, d)})
     ET.indent(root, space="  ")
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
@@ -275,9 +351,28 @@ def adjoint_functions(spec: FmuSpec) -> dict[str, ca.Function]:
     y0 = spec.output(spec.init(p), u, p, t)
     ader = ca.Function(f"{mid}_ader", [x, u, p, t, yb], rev(y), names, ["ubar", "pbar"])
     ader0 = ca.Function(f"{mid}_ader0", [x, u, p, t, yb], rev(y0), names, ["ubar", "pbar"])
-    if all(f.is_a("SXFunction") for f in (spec.init, spec.output)):
-        ader, ader0 = ader.expand(), ader0.expand()
-    return {"ader": ader, "ader0": ader0}
+    out = {"ader": ader, "ader0": ader0}
+    if spec.model_exchange:
+        # z = [dx_c/dt; y]: (x, u, p, t, zbar) -> (xbar, ubar, pbar) and, through x = init(p), -> (ubar, pbar)
+        zb = ca.MX.sym("zbar", spec.n_cstates + ny)
+
+        def z(xx):
+            xdot = spec.derivatives(xx, u, p, t) if spec.derivatives is not None else ca.MX(0, 1)
+            return ca.vertcat(xdot, spec.output(xx, u, p, t))
+
+        zz = z(x)
+        out["me_ader"] = ca.Function(f"{mid}_me_ader", [x, u, p, t, zb],
+                                     [ca.densify(ca.jtimes(zz, x, zb, True)), ca.densify(ca.jtimes(zz, u, zb, True)),
+                                      ca.densify(ca.jtimes(zz, p, zb, True))], names[:4] + ["zbar"],
+                                     ["xbar", "ubar", "pbar"])
+        z0 = z(spec.init(p))
+        out["me_ader0"] = ca.Function(f"{mid}_me_ader0", [x, u, p, t, zb],
+                                      [ca.densify(ca.jtimes(z0, u, zb, True)), ca.densify(ca.jtimes(z0, p, zb, True))],
+                                      names[:4] + ["zbar"], ["ubar", "pbar"])
+    if all(f.is_a("SXFunction") for f in (spec.init, spec.output)) and (
+            spec.derivatives is None or spec.derivatives.is_a("SXFunction")):
+        out = {k: f.expand() for k, f in out.items()}   # SX models: flat SX code, no nested calls
+    return out
 
 
 def generate_adjoint(spec: FmuSpec, fns: dict[str, ca.Function], directory) -> tuple[str, str]:
@@ -287,8 +382,9 @@ def generate_adjoint(spec: FmuSpec, fns: dict[str, ca.Function], directory) -> t
     opts = codegen.codegen_options(mid)
     opts["prefix"] = f"{mid}_adj_"
     gen = ca.CodeGenerator(f"{base}.c", opts)
-    for key in ADJOINT_POINTS:
-        gen.add(fns[key])
+    for key in ADJOINT_POINTS + ME_ADJOINT_POINTS:
+        if key in fns:
+            gen.add(fns[key])
     gen.generate(str(directory) + "/")
     c_text = (directory / f"{base}.c").read_text()
     for bad in ("malloc", "calloc", "realloc", "free(", "static casadi_real casadi_", "static casadi_int casadi_"):
@@ -298,7 +394,7 @@ def generate_adjoint(spec: FmuSpec, fns: dict[str, ca.Function], directory) -> t
 
 
 def config_header3(spec: FmuSpec, vars3: list[Var3], fns: dict[str, ca.Function],
-                   adj: dict[str, ca.Function], adjoint_header: str) -> str:
+                   adj: dict[str, ca.Function], adjoint_header: str, ders: list[Var3] = ()) -> str:
     """``model_config3.h``: the FMI 3.0 variable table over model_config.h's rows, the adjoint entry points."""
     sz = codegen.work_sizes({**fns, **adj})
     lines = [
@@ -309,26 +405,35 @@ def config_header3(spec: FmuSpec, vars3: list[Var3], fns: dict[str, ca.Function]
         "",
         f'#include "{adjoint_header}"',
         "",
-        f"#define CFG3_N_VARS {len(vars3) + 1}",
+        f"#define CFG3_N_VARS {len(vars3) + 1 + len(ders)}",
         f"#define CFG3_TIME_VR {TIME_VR}u",
         "/* reverse mode of the output function: (x, u, p, t, ybar) -> (ubar, pbar) */",
         f"#define CFG3_FN_ADER {adj['ader'].name()}",
         f"#define CFG3_FN_ADER0 {adj['ader0'].name()}",
+    ]
+    if "me_ader" in adj:
+        lines += ["/* Model Exchange: reverse mode of [dx_c/dt; y]: (x, u, p, t, zbar) -> (xbar, ubar, pbar); */",
+                  "/* through x = init(p): -> (ubar, pbar) */",
+                  f"#define CFG3_FN_ME_ADER {adj['me_ader'].name()}",
+                  f"#define CFG3_FN_ME_ADER0 {adj['me_ader0'].name()}"]
+    lines += [
         "/* work sizes: the largest of every entry point of model_config.h and the adjoints */",
         f"#define CFG3_SZ_ARG {sz['arg']}",
-        f"#define CFG3_SZ_RES {max(sz['res'], 2)}",
+        f"#define CFG3_SZ_RES {max(sz['res'], 3)}",
         f"#define CFG3_SZ_IW {sz['iw']}",
         f"#define CFG3_SZ_W {sz['w']}",
     ]
-    for key in ADJOINT_POINTS:
+    for key in [k for k in ADJOINT_POINTS + ME_ADJOINT_POINTS if k in adj]:
         n = adj[key].name()
         for s in ("ARG", "RES", "IW", "W"):
             lines.append(f"typedef char cfg3_check_{key}_{s.lower()}[({n}_SZ_{s} <= CFG3_SZ_{s}) ? 1 : -1];")
-    lines += ["", "/* {vr, first row of CFG_VARIABLES (-1: time), number of elements, type, name} */",
+    lines += ["", "/* {vr, first row of CFG_VARIABLES (-1: time, -2: a der() variable), number of elements, type,",
+              " *  first index in x_c (a continuous state) or in dx_c/dt (a der() variable), else -1; name} */",
               "#define CFG3_VARIABLES { \\",
-              f'    {{{TIME_VR}u, -1, 1u, CFG3_FLOAT64, "time"}}, \\']
-    for v in vars3:
-        lines.append(f"    {{{v.vr}u, {v.rows[0].vr}, {len(v.rows)}u, {C_TYPES3[v.type]}, "
+              f'    {{{TIME_VR}u, -1, 1u, CFG3_FLOAT64, -1, "time"}}, \\']
+    for v in list(vars3) + list(ders):
+        first = -2 if v.der_of is not None else v.rows[0].vr
+        lines.append(f"    {{{v.vr}u, {first}, {len(v.rows)}u, {C_TYPES3[v.type]}, {v.xc}, "
                      f"{codegen._c_string(v.name)}}}, \\")
     lines += ["}", "", "#endif /* RNSFMU_MODEL_CONFIG3_H */", ""]
     return "\n".join(lines)
