@@ -127,15 +127,19 @@ def parse_spec(text: str, what: str = "SPEC") -> Spec:
     """``rel:0.2``, ``abs:0.01``, ``lin:1e4..1e6``, ``log:1e4..1e6``, ``[a,b,c]`` or a number."""
     t = text.strip()
     bad = f"{what}: {text!r} is not a SPEC; valid: {SPEC_HELP}"
+    where_ = f"{what} {t!r}"
+
+    def _number_(x, _what):
+        return _number(x, where_)
     m = re.fullmatch(r"(rel|abs):(.+)", t)
     if m:
-        s = _number(m.group(2), what)
+        s = _number_(m.group(2), what)
         if isinstance(s, bool) or s < 0:
             raise SweepError(f"{what}: the spread of {text!r} must be a number >= 0")
         return Spec(m.group(1), a=float(s), text=t)
     m = re.fullmatch(r"(lin|log):(.+?)\.\.(.+)", t)
     if m:
-        a, b = (_number(x, what) for x in m.group(2, 3))
+        a, b = (_number_(x, what) for x in m.group(2, 3))
         if isinstance(a, bool) or isinstance(b, bool) or not a <= b:
             raise SweepError(f"{what}: {text!r}: the range A..B needs numbers A <= B")
         if m.group(1) == "log" and a <= 0:
@@ -145,11 +149,11 @@ def parse_spec(text: str, what: str = "SPEC") -> Spec:
         items = [x for x in t[1:-1].split(",") if x.strip()]
         if not items:
             raise SweepError(f"{what}: {text!r} is an empty list")
-        return Spec("list", values=tuple(_number(x, what) for x in items), text=t)
+        return Spec("list", values=tuple(_number_(x, what) for x in items), text=t)
     if re.match(r"^[A-Za-z]+:", t) or ".." in t:
         raise SweepError(bad)
     try:
-        return Spec("value", values=(_number(t, what),), text=t)
+        return Spec("value", values=(_number_(t, what),), text=t)
     except SweepError:
         raise SweepError(bad) from None
 
@@ -238,8 +242,9 @@ def _expand(pattern: str, scenario: str) -> list[tuple[str, ...]]:
     return out
 
 
-def parse_vary(items: list[str], scenarios: list[str]) -> list[Dimension]:
-    """``--vary NAME=SPEC`` items -> dimensions (the names must exist in every scenario, the same ones)."""
+def parse_vary(items: list[str], scenario: str) -> list[Dimension]:
+    """``--vary NAME=SPEC`` items -> the dimensions of ``scenario`` (a glob may stand for other names, or more, in
+    another scenario: a Panda has 7 links)."""
     dims = []
     seen = set()
     for item in items:
@@ -249,19 +254,12 @@ def parse_vary(items: list[str], scenarios: list[str]) -> list[Dimension]:
         if not pattern:
             raise SweepError(f"--vary expects NAME=SPEC, got {item!r}")
         spec = parse_spec(text, f"--vary {pattern}")
-        groups = None
-        for sc in scenarios:
-            g = _expand(pattern, sc)
-            if groups is not None and g != groups:
-                raise SweepError(f"--vary {pattern!r} stands for other names in {sc!r} ({g}) than in "
-                                 f"{scenarios[0]!r} ({groups}); sweep them separately")
-            groups = g
-        for g in groups:
+        for g in _expand(pattern, scenario):
             for n in g:
                 if n in seen:
                     raise SweepError(f"--vary: {n} is varied twice")
                 seen.add(n)
-                if spec.kind in ("rel", "abs") and any(_true(sc, n) is None for sc in scenarios):
+                if spec.kind in ("rel", "abs") and _true(scenario, n) is None:
                     raise SweepError(f"--vary {pattern}={text}: {n} has no numeric value to be relative to")
             dims.append(Dimension(g, spec, pattern))
     return dims
@@ -314,16 +312,16 @@ class Task:
     info: dict = field(default_factory=dict)   # true values of the varied names (relative errors)
 
 
-def tasks(scenarios: list[str], dims: list[Dimension], samples: int, seed: int, kind: str = "lhs",
+def tasks(scenarios: list[str], vary: list[str], samples: int, seed: int, kind: str = "lhs",
           label: str = "") -> list[Task]:
-    """Every run of the sweep (scenario-major, the same points for every scenario)."""
-    pts = design(dims, samples, seed, kind)
-    rels = [d.spec.a for d in dims if d.spec.kind == "rel"]
-    level = max(rels) if rels else math.nan
-    vary = "; ".join(dict.fromkeys(f"{d.pattern}={d.spec.text}" for d in dims))
+    """Every run of the sweep (scenario-major; scenarios with the same dimensions get the same points)."""
     out, ids = [], set()
     for sc in scenarios:
-        values, _ = _valid(sc)
+        dims = parse_vary(vary, sc)
+        pts = design(dims, samples, seed, kind)
+        rels = [d.spec.a for d in dims if d.spec.kind == "rel"]
+        level = max(rels) if rels else math.nan
+        text = "; ".join(dict.fromkeys(f"{d.pattern}={d.spec.text}" for d in dims))
         for i, u in enumerate(pts):
             ov = {}
             for dim, uj in zip(dims, u):
@@ -333,9 +331,9 @@ def tasks(scenarios: list[str], dims: list[Dimension], samples: int, seed: int, 
             if rid in ids:
                 continue
             ids.add(rid)
-            out.append(Task(rid, sc, i, seed, ov, label, level, vary, {n: _true(sc, n) for n in ov}))
-    if len(out) > MAX_RUNS:
-        raise SweepError(f"{len(out):,} runs, more than {MAX_RUNS:,}")
+            out.append(Task(rid, sc, i, seed, ov, label, level, text, {n: _true(sc, n) for n in ov}))
+        if len(out) > MAX_RUNS:
+            raise SweepError(f"more than {MAX_RUNS:,} runs")
     return out
 
 
@@ -598,8 +596,7 @@ def sweep(scenarios: list[str], vary: list[str], out_dir, samples: int = 10, see
         raise SweepError("name at least one SCENARIO")
     if workers < 1:
         raise SweepError(f"--workers must be >= 1, got {workers}")
-    dims = parse_vary(vary, scenarios)
-    todo_all = tasks(scenarios, dims, samples, seed, kind, label)
+    todo_all = tasks(scenarios, vary, samples, seed, kind, label)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     done = {r["run_id"] for r in read_rows(out_dir)}
@@ -611,6 +608,29 @@ def sweep(scenarios: list[str], vary: list[str], out_dir, samples: int = 10, see
         say(f"{out_dir}: all {len(todo_all)} runs already done")
         write_csv(out_dir)
         return summary
+    lock = _lock(out_dir)
+    try:
+        return _run(todo, out_dir, summary, scheduler, workers, build, no_build, progress, say, limit)
+    finally:
+        lock.close()
+
+
+def _lock(out_dir: Path):
+    """An exclusive lock on DIR/.lock for the life of the sweep: two sweeps never append to one table."""
+    f = open(out_dir / ".lock", "a")
+    try:
+        import fcntl
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except ImportError:         # not POSIX: no lock
+        pass
+    except OSError:
+        f.close()
+        raise SweepError(f"{out_dir}: another sweep is writing this folder; wait for it or use another --out") from None
+    return f
+
+
+def _run(todo, out_dir, summary, scheduler, workers, build, no_build, progress, say, limit) -> dict:
+    from .progress import Progress
     ssps = prepare_ssps(sorted({t.scenario for t in todo}), build, no_build)
     writer = _Writer(out_dir)
     client = cluster = None
@@ -645,7 +665,7 @@ def sweep(scenarios: list[str], vary: list[str], out_dir, samples: int = 10, see
                 if limit is not None and n >= limit:
                     break
         summary["new"] = n
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, SystemExit):
         summary["interrupted"] = True
         say("interrupted: the finished runs are in the table; rerun the same command to go on")
     finally:
