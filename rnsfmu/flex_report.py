@@ -3,7 +3,8 @@
 Input: ``runs``, scenario name -> ``report.Run`` of the flex scenarios. Tables (at most ``report.WIDTH``
 columns, ``report._tables``): world-frame tracking and force; joint space and torques; base vibration.
 Plots (``flex_*.png``): world tangential error and force error; |theta_dot|; the base's displacement about its
-quasi-static deflection and its vibration energy (log scale).
+quasi-static deflection and its vibration energy (log scale); beside them ``flex_table.md``, the main figures as
+one markdown table.
 """
 from __future__ import annotations
 
@@ -17,6 +18,9 @@ FLEX_GROUPS = [
     ("flexible base: world-frame tracking and force", [
         ("max|dx|w", "m", _metric("max_world_tangential_error"), "{:.2e}"),
         ("max|dx|c", "m", _metric("max_tangential_error"), "{:.2e}"),
+        ("fixed|dx|", "m", _metric("fixed_base_tangential_error"), "{:.2e}"),
+        ("gap dx", "m", _metric("world_gap_to_fixed"), "{:.2e}"),
+        ("gap f", "N", _metric("force_gap_to_fixed"), "{:.2e}"),
         ("|df|>1s", "N", _metric("max_force_error_after_1s"), "{:.2e}"),
         ("max|tau|", "N.m", _metric("max_abs_tau"), "{:.3g}"),
         ("run s", "s", _seconds, "{:.1f}"),
@@ -38,14 +42,25 @@ FLEX_GROUPS = [
     ]),
 ]
 
-NOTES = ["max|dx|w: tangential error of the EE in the world frame (the plant's EE);",
+NOTES = ["max|dx|w: tangential error of the EE in the world frame (the plant's EE); fixed|dx|: the same law's on",
+         "  the fixed base (flex_study.fixed_base_scenario, reference simulation); gap dx, gap f: max over the run of",
+         "  |e_flex(t) - e_fixed(t)|, |f_flex(t) - f_fixed(t)| (0: tracks as if the base were fixed);",
          "  max|dx|c: the controller's own view of the tangential error (the fixed-base model misses the base);",
          "peak vib: max |p_B - F_E / K_b|; Evib = 1/2 m_b |V_B|^2 + 1/2 K_b |p_B - F_E / K_b|^2, at T/2 (the pause),",
          "  at the end of the motion (6 s) and of the run (9 s); decay: fitted rate of Evib after the motion",
          "  (the base alone, 2 D_b / (m_b + arm) ~ 0.8 1/s)."]
 
 
+def add_fixed_base_gaps(runs: dict[str, Run]) -> None:
+    """Put ``flex_study.fixed_base_gap``'s figures into each successful run's metrics."""
+    from .flex_study import fixed_base_gap
+    for run in runs.values():
+        if run.table is not None and not run.error:
+            run.metrics.update(fixed_base_gap(run.table, run.scenario))
+
+
 def format_flex_table(runs: dict[str, Run], engine: str = "reference") -> str:
+    add_fixed_base_gaps(runs)
     out = [f"engine: {engine}", ""] + _tables(runs, FLEX_GROUPS)
     notes = [f"  {name}: {run.error}" for name, run in runs.items() if run.error]
     if notes:
@@ -56,6 +71,7 @@ def format_flex_table(runs: dict[str, Run], engine: str = "reference") -> str:
 def markdown_table(runs: dict[str, Run]) -> str:
     """One markdown table of the main figures (for docs/flexible-base.md)."""
     cols = [("max world tang. error m", "max_world_tangential_error", "{:.1e}"),
+            ("gap to fixed base m", "world_gap_to_fixed", "{:.1e}"),
             ("force error after 1 s N", "max_force_error_after_1s", "{:.1e}"),
             ("peak \\|qd\\| rad/s", "peak_qd_norm", "{:.3g}"),
             ("residual \\|qd\\| rad/s", "residual_qd_norm", "{:.3g}"),
@@ -117,4 +133,7 @@ def plot_flex(runs: dict[str, Run], out_dir) -> list[Path]:
     ax[0].legend(fontsize=7)
     ax[0].set_title("flexible base: base vibration about its quasi-static deflection")
     paths.append(_save(fig, out_dir / "flex_vibration.png"))
+    md = out_dir / "flex_table.md"
+    md.write_text(markdown_table(runs) + "\n")
+    paths.append(md)
     return paths

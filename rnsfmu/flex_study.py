@@ -115,8 +115,9 @@ def flex_columns(n: int = 3) -> list[str]:
 
 @functools.lru_cache(maxsize=None)
 def sample_function(kind: str, n_substeps: int, n_waypoints: int) -> ca.Function:
-    """refsim.sample_function for the flexible base: (x, tau_prev, tau_cmd_prev, use_previous, t, q, c, w, h) ->
-    (row, x_next, tau, tau_cmd), ``row`` = ``flex_columns`` without t."""
+    """refsim.sample_function for the flexible base: (x, tau_prev, tau_cmd_prev, use_previous, t, q, c, w, h, pm) ->
+    (row, x_next, tau, tau_cmd), ``row`` = ``flex_columns`` without t; ``pm`` the controller's arm model (the
+    scenario's ``p``: the plant's arm unless ``model.NAME`` overrides it)."""
     from .controller.trajectory import build_trajectory
     from .refsim import nullspace_function
     plant = flex_plant()
@@ -129,13 +130,13 @@ def sample_function(kind: str, n_substeps: int, n_waypoints: int) -> ca.Function
     use_prev, t, h = ca.SX.sym("use_previous"), ca.SX.sym("t"), ca.SX.sym("h")
     q, c = ca.SX.sym("q", plant.nq), ca.SX.sym("c", ctrl.size1_in("c"))
     w = ca.SX.sym("w", traj.size1_in("w"))
-    p = q[:arm.np]
+    p, pm = q[:arm.np], ca.SX.sym("pm", arm.np)
     out = F["outputs"].call({"x": x, "tau": tau_prev, "q": q})
     ref = traj.call({"t": t, "w": w})
     co = ctrl.call({"theta": out["theta"], "theta_dot": out["theta_dot"], "f_meas": out["f_normal"],
                     "x_des": ref["x_des"], "v_des": ref["v_des"], "a_des": ref["a_des"], "f_des": ref["f_des"],
                     "base_force": out["spring_force"], "base_pos": out["base_pos"], "base_vel": out["base_vel"],
-                    "c": c, "p": p})
+                    "c": c, "p": pm})
     tau_cmd = co["tau"]
     tau = ca.if_else(use_prev > 0.5, tau_cmd_prev, tau_cmd)
     x_next = x
@@ -147,8 +148,8 @@ def sample_function(kind: str, n_substeps: int, n_waypoints: int) -> ca.Function
                      co["force_error"], co["F_B"], ref["x_des"], ref["v_des"], ref["a_des"], ref["f_des"],
                      ca.norm_2(out["theta_dot"]), nJ, nA, nM, out["base_pos"], out["base_vel"], out["spring_force"],
                      out["base_energy"], out["f_contact"])
-    names = ["x", "tau_prev", "tau_cmd_prev", "use_previous", "t", "q", "c", "w", "h"]
-    return ca.Function("flex_sample", [x, tau_prev, tau_cmd_prev, use_prev, t, q, c, w, h],
+    names = ["x", "tau_prev", "tau_cmd_prev", "use_previous", "t", "q", "c", "w", "h", "pm"]
+    return ca.Function("flex_sample", [x, tau_prev, tau_cmd_prev, use_prev, t, q, c, w, h, pm],
                        [row, x_next, tau, tau_cmd], names, ["row", "x_next", "tau", "tau_cmd"])
 
 
@@ -166,13 +167,14 @@ def simulate(scenario, delay: bool | None = None, progress: bool = True, label: 
     x = ca.DM(flex_x0(s))
     tau_prev, tau_cmd_prev = ca.DM.zeros(n), ca.DM.zeros(n)
     q, c, w = ca.DM(np.asarray(s.q)), ca.DM(np.asarray(s.c)), ca.DM(np.asarray(s.w))
+    pm = ca.DM(np.asarray(s.p))
     i_qd = slice(1 + n, 1 + 2 * n)
     i_cmd = columns.index("tau_cmd[1]")
     with Progress(N + 1, label=label or s.name, enabled=progress) as bar:
         for k in range(N + 1):
             t = k * T
             use_prev = 1.0 if (delay and k > 0) else 0.0
-            row, x_next, tau, tau_cmd = fn(x, tau_prev, tau_cmd_prev, use_prev, t, q, c, w, h)
+            row, x_next, tau, tau_cmd = fn(x, tau_prev, tau_cmd_prev, use_prev, t, q, c, w, h, pm)
             data[k, 0] = t
             data[k, 1:] = np.asarray(row).ravel()
             reason = _instability(data[k], columns, i_qd, i_cmd, n, np.asarray(x_next).ravel() if k < N else None)
@@ -190,6 +192,7 @@ FLEX_FIGURE_UNITS = {
     "max_world_tangential_error": "m", "max_world_normal_error": "m", "peak_base_displacement": "m",
     "peak_base_vibration": "m", "max_vibration_energy": "J", "vibration_energy_half_cycle": "J",
     "vibration_energy_end_of_motion": "J", "vibration_energy_final": "J", "vibration_decay_rate": "1/s",
+    "world_gap_to_fixed": "m", "fixed_base_tangential_error": "m", "force_gap_to_fixed": "N",
 }
 
 
@@ -251,3 +254,31 @@ def compute_metrics(table: Table, s) -> dict[str, float]:
     else:
         m["vibration_decay_rate"] = math.nan
     return m
+
+
+# ------------------------------------------------------------------ "as if the base were fixed"
+
+def fixed_base_scenario(s):
+    """The same law on the fixed base: study 1's scenario of the controller kind, with the flex scenario's stop
+    time, gains and null-space terms (k_rl, k_null; the base-damping term has no counterpart) and the plant's
+    base.mass (so the RNS-C law's m0 is the same)."""
+    from .scenarios import load_scenario
+    keep = ("kp", "kd", "kf", "k_null") + (("k_rl",) if s.controller == "rns" else ())
+    ov = {k: s.value(f"controller.{k}") for k in keep}
+    ov["base.mass"] = s.value("plant.base.mass")
+    return load_scenario(f"study1-{s.controller}", stop_time=s.stop_time, **ov)
+
+
+def fixed_base_gap(table: Table, s) -> dict[str, float]:
+    """max over the run of |e_flex(t) - e_fixed(t)| for the world tangential error e = x_des - x and of
+    |f_flex(t) - f_fixed(t)| for the normal force, e_fixed, f_fixed from ``fixed_base_scenario`` (reference
+    simulation): how far the flexible base moves the EE's tracking away from the fixed base's."""
+    from .refsim import simulate as simulate_fixed
+    fixed = simulate_fixed(fixed_base_scenario(s), progress=False)
+    n = min(len(fixed), len(table))
+    xw, _ = world_task(table, s)
+    e_flex = (table["x_des"] - xw)[:n]
+    e_fixed = (fixed["x_des"] - fixed["x"])[:n]
+    return {"world_gap_to_fixed": float(np.max(np.abs(e_flex - e_fixed))),
+            "fixed_base_tangential_error": float(np.max(np.abs(e_fixed))),
+            "force_gap_to_fixed": float(np.max(np.abs(table["f_normal"][:n] - fixed["f_normal"][:n])))}

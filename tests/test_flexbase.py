@@ -364,3 +364,18 @@ def test_rnsfmu_run_flex_scenario(flex_fmus, tmp_path):
         assert m["max_world_tangential_error"] < 1e-4 and m["peak_base_displacement"] > 1e-4
         meta = json.loads((out / "flex-rns.meta.json").read_text())
         assert meta["provenance"]["family"] == "flex"
+
+
+def test_rns_tracks_as_if_the_base_were_fixed():
+    """flex-rns's world-frame tangential error follows the same law's on the fixed base (study 1, m0 = m_b) within
+    5 % of that error, sample by sample; the deployed OS-C (fixed-base model) does not (its gap exceeds its own
+    fixed-base error)."""
+    from rnsfmu.flex_study import fixed_base_gap, simulate
+    from rnsfmu.scenarios import load_scenario
+    s = load_scenario("flex-rns", stop_time=6.0)
+    g = fixed_base_gap(simulate(s, progress=False), s)
+    assert g["fixed_base_tangential_error"] > 1e-5
+    assert g["world_gap_to_fixed"] < 0.05 * g["fixed_base_tangential_error"]
+    s = load_scenario("flex-os-fixedmodel", stop_time=6.0)
+    g = fixed_base_gap(simulate(s, progress=False), s)
+    assert g["world_gap_to_fixed"] > g["fixed_base_tangential_error"]
