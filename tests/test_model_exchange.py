@@ -264,7 +264,9 @@ def test_me_directional_derivatives_equal_finite_differences(fmus, tmp_path):
         scale = np.maximum(1.0, np.abs(fd[:6 + len(outs)]))
         worst = max(worst, float((np.abs(ad - fd[:6 + len(outs)]) / scale).max()))
     assert worst < 1e-5, worst
-    # a contact case: the EE pushed into the bowl, so the spring/damper term is in the derivative
+    # the contact's spring/damper term is part of these derivatives (bilateral: a force off the surface too)
+    f(x0, u0)
+    assert abs(m.get(["f_normal"])[0]) > 10.0
     assert m.errors() == []
     m.free()
 
@@ -436,3 +438,70 @@ def test_held_torque_changes_at_events_only(fmus, tmp_path):
     s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-9)
     assert np.allclose(s.getReal([v["base_force_x"], v["base_force_z"]]), b1, rtol=1e-6, atol=1e-6)
     m.free()
+
+
+# ------------------------------------------------------------------ the Panda plant (built once into build/fmus)
+
+@pytest.fixture(scope="module")
+def panda_plant():
+    """The spatial study's Panda plant FMU (the same spec as engines.fmu_specs of a panda-* scenario)."""
+    from rnsfmu.fmu.builder import build_fmu
+    from rnsfmu.fmu.spatial_models import identifiers, table_plant_spec
+    from rnsfmu.plant.arms import arm_description, resolve_arm
+    from rnsfmu.plant.table import TablePlant
+    plant = TablePlant(arm_description(resolve_arm("panda")))
+    fmu = build_fmu(table_plant_spec(plant, identifiers("panda")["plant"]), Path(__file__).resolve().parents[1]
+                    / "build" / "fmus", platforms="linux64")
+    return fmu, plant
+
+
+def test_panda_plant_model_exchange(panda_plant, tmp_path, record):
+    """Panda: fmi2GetDerivatives = the CasADi ODE; ME directional derivatives = central differences; fmpy's ME
+    run (CVode) = the CS run over 0.2 s of the arm falling onto the table under zero torque."""
+    fmu, plant = panda_plant
+    assert validate_fmu(str(fmu)) == []
+    m = Me(fmu, tmp_path, name="panda")
+    assert m.nx == 14
+    m.to_continuous_time()
+    ode = plant.functions()["ode"]
+    taus = [f"tau[{k}]" for k in range(1, 8)]
+    rng = np.random.default_rng(5)
+    x0 = m.states()
+    for _ in range(3):
+        x = x0 + np.concatenate([0.05 * rng.standard_normal(7), 0.5 * rng.standard_normal(7)])
+        u = 5.0 * rng.standard_normal(7)
+        assert m.set_states(x) == 0 and m.set(taus, u) == 0
+        want = np.array(ode(x, u, plant.values)).ravel()
+        assert np.allclose(m.derivatives(), want, rtol=1e-10, atol=1e-8)
+    ders = [d.variable.name for d in m.md.derivatives]
+    worst = 0.0
+    for known, h in (("theta[2]", 1e-6), ("theta_dot[4]", 1e-6), ("tau[6]", 1e-4)):
+        xs, us = x.copy(), u.copy()
+
+        def f(sign):
+            xx, uu = xs.copy(), us.copy()
+            if known.startswith("tau"):
+                uu[int(known[4]) - 1] += sign * h
+            else:
+                i = int(known[-2]) - 1 + (7 if known.startswith("theta_dot") else 0)
+                xx[i] += sign * h
+            assert m.set_states(xx) == 0 and m.set(taus, uu) == 0
+            return m.derivatives()
+        fd = (f(1) - f(-1)) / (2 * h)
+        assert m.set_states(xs) == 0 and m.set(taus, us) == 0
+        ad = m.ddir(ders, [known], [1.0])
+        worst = max(worst, float((np.abs(ad - fd) / np.maximum(1.0, np.abs(fd))).max()))
+    assert worst < 1e-5, worst
+    m.free()
+    names = [f"theta[{k}]" for k in range(1, 8)]
+    me = simulate_fmu(str(fmu), fmi_type="ModelExchange", solver="CVode", relative_tolerance=1e-10,
+                      stop_time=0.2, output_interval=1e-3, output=names + ["f_normal"])
+    cs = simulate_fmu(str(fmu), fmi_type="CoSimulation", stop_time=0.2, output_interval=1e-3,
+                      output=names + ["f_normal"])
+    a = np.column_stack([me[n] for n in names])
+    b = np.column_stack([np.interp(me["time"], cs["time"], cs[n]) for n in names])
+    moved = np.abs(b[-1] - b[0]).max()
+    record("Panda ME vs CS", {"max |dtheta| rad": np.abs(a - b).max(), "moved rad": moved,
+                              "max f_normal N": cs["f_normal"].max(), "dd rel err": worst})
+    assert moved > 1e-3
+    assert np.abs(a - b).max() < 1e-6
