@@ -362,7 +362,8 @@ def _interfaces(ssp_key: str, ssp_file: str) -> dict:
             params = {}
             for sv in root.iter("ScalarVariable"):
                 if sv.get("causality") == "parameter":
-                    typ = next((c.tag for c in sv if c.tag in ("Real", "Integer", "Boolean")), None)
+                    typ = next((c.tag for c in sv if c.tag in ("Real", "Integer", "Boolean", "Enumeration")), None)
+                    typ = "Integer" if typ == "Enumeration" else typ     # set as the Integer it is (SSP)
                     unit = next((c.get("unit") for c in sv if c.tag == "Real"), None)
                     params[sv.get("name")] = (typ, unit)
             out[Path(name).stem] = params
@@ -467,6 +468,7 @@ def run_task(task: Task, ssp_key: str, ssp_data, ids: dict) -> dict:
     except Exception as exc:  # noqa: BLE001 - a run's failure is recorded, never stops the sweep
         status, message = "error", f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:500]
     row["status"], row["message"] = status, message
+    row["ssp"] = ssp_key
     row["run_seconds"] = time.perf_counter() - t0
     row["worker"] = f"{os.uname().nodename if hasattr(os, 'uname') else ''}:{os.getpid()}"
     return row
@@ -543,9 +545,11 @@ class _Writer:
 
 # --------------------------------------------------------------------------- the sweep (client)
 
-def prepare_ssps(scenarios: list[str], build=None, no_build: bool = False) -> dict[str, tuple[str, str, dict]]:
+def prepare_ssps(scenarios: list[str], build=None, no_build: bool = False,
+                 copy_to=None) -> dict[str, tuple[str, str, dict]]:
     """scenario -> (key, .ssp path, component -> FMU id): FMUs built (``no_build``: those in the build folder as
-    they are) and archives packed once, here."""
+    they are) and archives packed once, here; ``copy_to``: the archives copied to ``copy_to/ssp/SCENARIO-KEY.ssp``
+    (KEY: the archive's hash), the files the runs read."""
     from . import engines
     from .progress import say
     from .scenarios import load_scenario
@@ -563,6 +567,14 @@ def prepare_ssps(scenarios: list[str], build=None, no_build: bool = False) -> di
             ssp, _ = engines.prepare(s, out_dir=root, fmu_dir=root / "fmus", say=say)
         data = Path(ssp).read_bytes()
         key = hashlib.sha256(data).hexdigest()[:20]
+        if copy_to is not None:         # the sweep's own copy: a later repack of the build folder changes nothing
+            mine = Path(copy_to) / "ssp" / f"{sc}-{key}.ssp"
+            if not mine.is_file():
+                mine.parent.mkdir(parents=True, exist_ok=True)
+                tmp = mine.with_suffix(f".{os.getpid()}.tmp")
+                tmp.write_bytes(data)
+                os.replace(tmp, mine)
+            ssp = mine
         out[sc] = (key, str(ssp), _component_ids(ssp))
     return out
 
@@ -631,7 +643,7 @@ def _lock(out_dir: Path):
 
 def _run(todo, out_dir, summary, scheduler, workers, build, no_build, progress, say, limit) -> dict:
     from .progress import Progress
-    ssps = prepare_ssps(sorted({t.scenario for t in todo}), build, no_build)
+    ssps = prepare_ssps(sorted({t.scenario for t in todo}), build, no_build, copy_to=out_dir)
     writer = _Writer(out_dir)
     client = cluster = None
     futures = []

@@ -57,7 +57,8 @@ def _axis(rows):
     varied = _varied(rows)
     if not varied:
         return "run", (lambda r: 0.0), False
-    name = varied[0]
+    # the x axis: the first varied name that is not the controller's model (whose spread is the level)
+    name = next((n for n in varied if not n.startswith("model.")), varied[0])
     xs = np.array([_num(r.get(name)) for r in rows])
     xs = xs[np.isfinite(xs)]
     distinct = np.unique(xs)
