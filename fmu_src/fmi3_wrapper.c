@@ -261,6 +261,23 @@ static int allowed(Instance *S, const char *fname, int mask)
     if (!allowed(S, fname, mask))                           \
         return fmi3Error
 
+/* BEGIN for the functions of one interface: a call on an instance of the other is refused first. */
+#define BEGIN_IF(fname, mask, want_me)                                                           \
+    Instance *S = get_instance(instance);                                                        \
+    if (S == NULL)                                                                               \
+        return fmi3Error;                                                                        \
+    LOG_CALL(S, "%s", fname);                                                                    \
+    if (S->me != (want_me)) {                                                                    \
+        LOG_ERR(S, "%s: a %s function, but this instance is %s", fname,                          \
+                (want_me) ? "Model Exchange" : "Co-Simulation",                                  \
+                S->me ? "Model Exchange" : "Co-Simulation");                                     \
+        return fmi3Error;                                                                        \
+    }                                                                                            \
+    if (!allowed(S, fname, mask))                                                                \
+        return fmi3Error
+#define BEGIN_ME(fname, mask) BEGIN_IF(fname, mask, 1)
+#define BEGIN_CS(fname, mask) BEGIN_IF(fname, mask, 0)
+
 #define NEED(ptr, n, fname, what)                                           \
     do {                                                                    \
         if ((n) > 0 && (ptr) == NULL) {                                     \
@@ -837,19 +854,9 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
     return fmi3OK;
 }
 
-/* A Model Exchange function called on a co-simulation instance: refused. */
-#define ME_ONLY(fname)                                                                          \
-    do {                                                                                        \
-        if (!S->me) {                                                                           \
-            LOG_ERR(S, "%s: a Model Exchange function, but this instance is Co-Simulation", fname); \
-            return fmi3Error;                                                                   \
-        }                                                                                       \
-    } while (0)
-
 fmi3Status fmi3EnterEventMode(fmi3Instance instance)
 {
-    BEGIN("fmi3EnterEventMode", MASK_EnterEventMode);
-    ME_ONLY("fmi3EnterEventMode");
+    BEGIN_ME("fmi3EnterEventMode", MASK_EnterEventMode);
     S->d.state = ST_EVENT_MODE;
     return fmi3OK;
 }
@@ -1109,8 +1116,7 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
                                     fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime)
 {
     const char *fname = "fmi3UpdateDiscreteStates";
-    BEGIN("fmi3UpdateDiscreteStates", MASK_UpdateDiscreteStates);
-    ME_ONLY(fname);
+    BEGIN_ME("fmi3UpdateDiscreteStates", MASK_UpdateDiscreteStates);
     NEED(discreteStatesNeedUpdate, 1, fname, "discreteStatesNeedUpdate");
     NEED(terminateSimulation, 1, fname, "terminateSimulation");
     NEED(nominalsOfContinuousStatesChanged, 1, fname, "nominalsOfContinuousStatesChanged");
@@ -1158,8 +1164,7 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
 
 fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance)
 {
-    BEGIN("fmi3EnterContinuousTimeMode", MASK_EnterContinuousTimeMode);
-    ME_ONLY("fmi3EnterContinuousTimeMode");
+    BEGIN_ME("fmi3EnterContinuousTimeMode", MASK_EnterContinuousTimeMode);
     S->d.state = ST_CT_MODE;
     return fmi3OK;
 }
@@ -1167,8 +1172,7 @@ fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance)
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation)
 {
-    BEGIN("fmi3CompletedIntegratorStep", MASK_CompletedIntegratorStep);
-    ME_ONLY("fmi3CompletedIntegratorStep");
+    BEGIN_ME("fmi3CompletedIntegratorStep", MASK_CompletedIntegratorStep);
     (void)noSetFMUStatePriorToCurrentPoint;
     NEED(enterEventMode, 1, "fmi3CompletedIntegratorStep", "enterEventMode");
     NEED(terminateSimulation, 1, "fmi3CompletedIntegratorStep", "terminateSimulation");
@@ -1179,8 +1183,7 @@ fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetF
 
 fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time)
 {
-    BEGIN("fmi3SetTime", MASK_SetTime);
-    ME_ONLY("fmi3SetTime");
+    BEGIN_ME("fmi3SetTime", MASK_SetTime);
     if (!isfinite(time)) {
         LOG_ERR(S, "fmi3SetTime: time %g is not finite", time);
         return fmi3Error;
@@ -1198,8 +1201,7 @@ fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 cont
                                    size_t nContinuousStates)
 {
     size_t i;
-    BEGIN("fmi3SetContinuousStates", MASK_SetContinuousStates);
-    ME_ONLY("fmi3SetContinuousStates");
+    BEGIN_ME("fmi3SetContinuousStates", MASK_SetContinuousStates);
     NEED_SIZE(nContinuousStates, NXC, "fmi3SetContinuousStates", "nContinuousStates");
     NEED(continuousStates, nContinuousStates, "fmi3SetContinuousStates", "continuousStates");
     for (i = 0; i < nContinuousStates; i++)
@@ -1219,8 +1221,7 @@ fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 
                                              size_t nContinuousStates)
 {
     size_t i;
-    BEGIN("fmi3GetContinuousStateDerivatives", MASK_GetStates);
-    ME_ONLY("fmi3GetContinuousStateDerivatives");
+    BEGIN_ME("fmi3GetContinuousStateDerivatives", MASK_GetStates);
     NEED_SIZE(nContinuousStates, NXC, "fmi3GetContinuousStateDerivatives", "nContinuousStates");
     NEED(derivatives, nContinuousStates, "fmi3GetContinuousStateDerivatives", "derivatives");
     if (compute_xdot(S, "fmi3GetContinuousStateDerivatives") != fmi3OK)
@@ -1233,8 +1234,7 @@ fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[],
                                   size_t nEventIndicators)
 {
-    BEGIN("fmi3GetEventIndicators", MASK_GetStates);
-    ME_ONLY("fmi3GetEventIndicators");
+    BEGIN_ME("fmi3GetEventIndicators", MASK_GetStates);
     (void)eventIndicators;
     /* no event indicators: the right-hand side is continuous in x (max(0, f) of the unilateral contact
      * included) */
@@ -1246,8 +1246,7 @@ fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuous
                                    size_t nContinuousStates)
 {
     size_t i;
-    BEGIN("fmi3GetContinuousStates", MASK_GetStates);
-    ME_ONLY("fmi3GetContinuousStates");
+    BEGIN_ME("fmi3GetContinuousStates", MASK_GetStates);
     NEED_SIZE(nContinuousStates, NXC, "fmi3GetContinuousStates", "nContinuousStates");
     NEED(continuousStates, nContinuousStates, "fmi3GetContinuousStates", "continuousStates");
     if (ensure_x(S, "fmi3GetContinuousStates") != fmi3OK)
@@ -1261,8 +1260,7 @@ fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 
                                              size_t nContinuousStates)
 {
     size_t i;
-    BEGIN("fmi3GetNominalsOfContinuousStates", ST_ANY);
-    ME_ONLY("fmi3GetNominalsOfContinuousStates");
+    BEGIN_ME("fmi3GetNominalsOfContinuousStates", ST_ANY);
     NEED_SIZE(nContinuousStates, NXC, "fmi3GetNominalsOfContinuousStates", "nContinuousStates");
     NEED(nominals, nContinuousStates, "fmi3GetNominalsOfContinuousStates", "nominals");
     for (i = 0; i < nContinuousStates; i++)
@@ -1272,8 +1270,7 @@ fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators)
 {
-    BEGIN("fmi3GetNumberOfEventIndicators", ST_ANY);
-    ME_ONLY("fmi3GetNumberOfEventIndicators");
+    BEGIN_ME("fmi3GetNumberOfEventIndicators", ST_ANY);
     NEED(nEventIndicators, 1, "fmi3GetNumberOfEventIndicators", "nEventIndicators");
     *nEventIndicators = 0;
     return fmi3OK;
@@ -1281,8 +1278,7 @@ fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventI
 
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates)
 {
-    BEGIN("fmi3GetNumberOfContinuousStates", ST_ANY);
-    ME_ONLY("fmi3GetNumberOfContinuousStates");
+    BEGIN_ME("fmi3GetNumberOfContinuousStates", ST_ANY);
     NEED(nContinuousStates, 1, "fmi3GetNumberOfContinuousStates", "nContinuousStates");
     *nContinuousStates = NXC;
     return fmi3OK;
@@ -1867,7 +1863,7 @@ fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueRefere
 
 fmi3Status fmi3EnterStepMode(fmi3Instance instance)
 {
-    BEGIN("fmi3EnterStepMode", MASK_None); /* only from event mode, which this FMU has not */
+    BEGIN_CS("fmi3EnterStepMode", MASK_None); /* only from event mode, which this FMU has not */
     return fmi3Error;
 }
 
@@ -1875,7 +1871,7 @@ fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueRefere
                                     size_t nValueReferences, const fmi3Int32 orders[], fmi3Float64 values[],
                                     size_t nValues)
 {
-    BEGIN("fmi3GetOutputDerivatives", MASK_Get);
+    BEGIN_CS("fmi3GetOutputDerivatives", MASK_Get);
     (void)valueReferences; (void)nValueReferences; (void)orders; (void)values; (void)nValues;
     NOT_SUPPORTED("fmi3GetOutputDerivatives", "maxOutputDerivativeOrder = 0");
 }
@@ -1888,7 +1884,7 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     const char *fname = "fmi3DoStep";
     double t0 = currentCommunicationPoint, H = communicationStepSize, h, tol;
     long n = 1, k;
-    BEGIN("fmi3DoStep", MASK_DoStep);
+    BEGIN_CS("fmi3DoStep", MASK_DoStep);
     (void)noSetFMUStatePriorToCurrentPoint;
     NEED(eventHandlingNeeded, 1, fname, "eventHandlingNeeded");
     NEED(terminateSimulation, 1, fname, "terminateSimulation");

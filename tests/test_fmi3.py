@@ -613,3 +613,147 @@ def test_source_fmus_link_together(fmus3, tmp_path):
         p.free()
         t.free()
     assert np.allclose(got, want, rtol=1e-12, atol=1e-12) and abs(got[3]) > 1e-3
+
+
+# --------------------------------------------------------------------------------------- Model Exchange
+
+class MeComp(Comp):
+    """One FMI 3.0 FMU as a Model Exchange instance (fmpy's FMU3Model)."""
+
+    def __init__(self, path, name, tmp, log=None):
+        import fmpy
+        from fmpy.fmi3 import FMU3Model
+        self.md = fmpy.read_model_description(str(path), validate=True)
+        unzip = Path(tmp) / name
+        with zipfile.ZipFile(path) as z:
+            z.extractall(unzip)
+        self.log = log or Log()
+        self.fmu = FMU3Model(guid=self.md.guid, unzipDirectory=str(unzip),
+                             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=name)
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.fmu.instantiate(logMessage=self.log)
+
+    def set_x(self, x):
+        from fmpy.fmi3 import fmi3Float64
+        self.fmu.setContinuousStates((fmi3Float64 * len(x))(*x), len(x))
+
+    def xdot(self, n):
+        from fmpy.fmi3 import fmi3Float64
+        d = (fmi3Float64 * n)()
+        self.fmu.getContinuousStateDerivatives(d, n)
+        return np.array(d)
+
+
+def test_me_interface_in_the_description(fmus3):
+    """The plant offers ME and CS; its states are the arrays theta, theta_dot with der() arrays; the
+    controllers and the trajectory are algebraic ME blocks (no states)."""
+    import fmpy
+    md = fmpy.read_model_description(str(fmus3["rnsfmu_plant"]), validate=True)
+    v = {x.name: x for x in md.modelVariables}
+    assert md.modelExchange is not None and md.coSimulation is not None
+    ders = [(d.variable.name, d.variable.derivative.name) for d in md.derivatives]
+    assert ders == [("der(theta)", "theta"), ("der(theta_dot)", "theta_dot")]
+    assert [d.start for d in v["der(theta_dot)"].dimensions] == [3] and v["der(theta_dot)"].unit == "rad/s2"
+    for mid in ("rnsfmu_rns_controller", "rnsfmu_trajectory"):
+        md = fmpy.read_model_description(str(fmus3[mid]), validate=True)
+        assert md.modelExchange is not None and md.derivatives == []
+
+
+def test_me_plant_equals_cs(fmus3, record):
+    """fmpy's ME simulation (CVode, rtol 1e-10) of the FMI 3.0 plant equals its CS run (RK4, 0.1 ms substeps)
+    under the same torque to the integrator's tolerance."""
+    import fmpy
+    kw = dict(stop_time=1.0, output_interval=0.01, start_values={"tau": [2.0, -1.0, 0.5]},
+              output=["theta", "theta_dot"])
+    me = fmpy.simulate_fmu(str(fmus3["rnsfmu_plant"]), fmi_type="ModelExchange", solver="CVode",
+                           relative_tolerance=1e-10, **kw)
+    cs = fmpy.simulate_fmu(str(fmus3["rnsfmu_plant"]), fmi_type="CoSimulation", **kw)
+    assert len(me) == len(cs) == 101
+    err = max(float(np.abs(me[n] - cs[n]).max()) for n in ("theta", "theta_dot"))
+    record("FMI 3.0 plant ME vs CS", {"max |difference|": err})
+    assert np.ptp(cs["theta"][:, 0]) > 0.1 and err < 1e-7
+
+
+def test_me_derivatives(fmus3, tmp_path, record):
+    """Plant, Continuous-Time Mode: der(theta) = theta_dot exactly; the directional derivatives of
+    der(theta_dot) w.r.t. (theta, theta_dot, tau) equal finite differences, the adjoints their transpose."""
+    c = MeComp(fmus3["rnsfmu_plant"], "plant", tmp_path)
+    V, f = c.vars, c.fmu
+    try:
+        f.enterInitializationMode(startTime=0.0)
+        f.exitInitializationMode()
+        f.updateDiscreteStates()
+        f.enterContinuousTimeMode()
+        x0 = np.array([-0.2, 1.0, 1.1, 0.3, -0.2, 0.4])
+        tau0 = np.array([2.0, -1.0, 0.5])
+        c.set_x(x0)
+        f.setFloat64([V["tau"].valueReference], list(tau0))
+        kv = [V["theta"].valueReference, V["theta_dot"].valueReference, V["tau"].valueReference]
+        uv = [V["der(theta)"].valueReference, V["der(theta_dot)"].valueReference]
+        Jf = np.column_stack([f.getDirectionalDerivative(uv, kv, list(np.eye(9)[j]), 6) for j in range(9)])
+        Ja = np.vstack([f.getAdjointDerivative(uv, kv, list(np.eye(6)[i]), 9) for i in range(6)])
+        assert np.array_equal(Jf[:3], np.hstack([np.zeros((3, 3)), np.eye(3), np.zeros((3, 3))]))
+        Jd = np.zeros((6, 9))
+        h = 1e-6
+        for j in range(9):
+            cols = []
+            for sgn in (1, -1):
+                z = np.concatenate([x0, tau0])
+                z[j] += sgn * h
+                c.set_x(z[:6])
+                f.setFloat64([V["tau"].valueReference], list(z[6:]))
+                cols.append(c.xdot(6))
+            Jd[:, j] = (cols[0] - cols[1]) / (2 * h)
+        scale = np.abs(Jd).max()
+        record("FMI 3.0 ME derivatives", {"|fwd - FD|/max": np.abs(Jf - Jd).max() / scale,
+                                          "|adj - fwd|/max": np.abs(Ja - Jf).max() / scale})
+        assert np.count_nonzero(np.abs(Jd[3:]) > 1e-6 * scale) > 9
+        assert np.allclose(Jf, Jd, rtol=1e-5, atol=1e-6 * scale)
+        assert np.allclose(Ja, Jf, rtol=1e-12, atol=1e-12 * scale)
+    finally:
+        c.free()
+
+
+def test_me_call_sequence(fmus3, tmp_path):
+    """ME state machine: the held torque (base_force) changes only at an event (fmi3UpdateDiscreteStates);
+    calls of the other interface, states set outside Continuous-Time Mode, parameters set in it, are refused."""
+    from fmpy.fmi1 import FMICallException
+    c = MeComp(fmus3["rnsfmu_plant"], "plant", tmp_path)
+    V, f, log = c.vars, c.fmu, c.log
+
+    def refused(fn, *args, says):
+        with pytest.raises(FMICallException):
+            fn(*args)
+        assert says in log.messages[-1][2], log.messages[-1][2]
+
+    try:
+        f.enterInitializationMode(startTime=0.0)
+        f.exitInitializationMode()
+        refused(f.fmi3DoStep, f.component, 0.0, 1e-3, True, None, None, None, None,
+                says="a Co-Simulation function, but this instance is Model Exchange")
+        refused(c.set_x, [0.0] * 6, says="not allowed in state EventMode")
+        f.updateDiscreteStates()
+        f.enterContinuousTimeMode()
+        bf = [V["base_force_x"].valueReference, V["base_force_z"].valueReference]
+        before = f.getFloat64(bf)
+        f.setFloat64([V["tau"].valueReference], [5.0, 0.0, 0.0])
+        assert f.getFloat64(bf) == before          # the torque held is a discrete state
+        refused(f.setFloat64, [V["damping.max"].valueReference] if "damping.max" in V else
+                [V["surface.stiffness"].valueReference] if "surface.stiffness" in V else [V["substep"].valueReference],
+                [1e-3], says="parameter")
+        f.setTime(0.01)
+        f.enterEventMode()
+        f.updateDiscreteStates()
+        assert f.getFloat64(bf) != before
+        assert c.fmu.getNumberOfContinuousStates() == 6 and c.fmu.getNumberOfEventIndicators() == 0
+    finally:
+        c.free()
+    cs = Comp(fmus3["rnsfmu_plant"], "cs", tmp_path / "cs")
+    try:
+        cs.fmu.enterInitializationMode(startTime=0.0)
+        cs.fmu.exitInitializationMode()
+        with pytest.raises(FMICallException):
+            cs.fmu.fmi3SetTime(cs.fmu.component, 0.5)
+        assert "a Model Exchange function, but this instance is Co-Simulation" in cs.log.text()
+    finally:
+        cs.free()
