@@ -505,3 +505,23 @@ def test_panda_plant_model_exchange(panda_plant, tmp_path, record):
                               "max f_normal N": cs["f_normal"].max(), "dd rel err": worst})
     assert moved > 1e-3
     assert np.abs(a - b).max() < 1e-6
+
+
+@pytest.mark.parametrize("ident", IDS)
+def test_checker_style_default_run_both_interfaces(fmus, ident):
+    """As the FMU Compliance Checker does: the DefaultExperiment's first 0.2 s in ME (fixed-step explicit Euler,
+    fmpy's 'Euler' solver) and in CS, inputs at their start values; the outputs agree (algebraic blocks: exactly;
+    the plant, at rest at its start state: to 1e-9)."""
+    md = read_model_description(str(fmus[ident]))
+    outs = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    kw = dict(stop_time=0.2, output_interval=float(md.defaultExperiment.stepSize), output=outs)
+    me = simulate_fmu(str(fmus[ident]), fmi_type="ModelExchange", solver="Euler",
+                      step_size=float(md.defaultExperiment.stepSize), **kw)
+    cs = simulate_fmu(str(fmus[ident]), fmi_type="CoSimulation", **kw)
+    n = min(len(me), len(cs))
+    assert n >= 200
+    for o in outs:
+        a = np.interp(cs["time"][:n], me["time"], me[o])
+        assert np.allclose(a, cs[o][:n], rtol=0, atol=1e-9 * max(1.0, np.abs(cs[o]).max())), o
+    if ident == "rnsfmu_trajectory":
+        assert np.abs(cs["x_des"]).max() > 0 or np.abs(cs["f_des"]).max() > 0
