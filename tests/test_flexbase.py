@@ -328,19 +328,28 @@ def flex_fmus():
     return {s.model_identifier: build_fmu(s, FMU_DIR, platforms=["linux64"]) for s in flex_specs()}
 
 
+def _flex_names():
+    from rnsfmu.scenarios import scenario_names
+    return scenario_names("flex")
+
+
 @pytest.fixture(scope="module")
 def flex_ssp(flex_fmus, tmp_path_factory):
     from rnsfmu.flex_system import build_flex_ssp
     from rnsfmu.scenarios import load_scenario
     fmu_dir = Path(next(iter(flex_fmus.values()))).parent
     d = tmp_path_factory.mktemp("flex_ssp")
-    return {name: build_flex_ssp(load_scenario(name), fmu_dir, d) for name in ("flex-rns-damp", "flex-os")}
+    return {name: build_flex_ssp(load_scenario(name), fmu_dir, d) for name in _flex_names()}
 
 
-@pytest.mark.parametrize("name", ["flex-rns-damp", "flex-os"])
+def test_the_flex_scenarios():
+    assert {"flex-os-fixedmodel", "flex-os", "flex-rns", "flex-rns21", "flex-rns-damp"} <= set(_flex_names())
+
+
+@pytest.mark.parametrize("name", _flex_names())
 def test_engines_agree(flex_ssp, name):
-    """fmpy (Gauss-Seidel) equals the reference, libcosim (Jacobi) the reference with the one-sample delay, every
-    column to 1e-9 of max(1, |column|) (tests/test_ssp.py's rule), the base's signals included."""
+    """fmpy Gauss-Seidel equals the reference, fmpy Jacobi and libcosim the reference with the one-sample delay,
+    every column to 1e-9 of max(1, |column|) (tests/test_ssp.py's rule), the base's signals included."""
     from test_ssp import assert_agrees
     from rnsfmu.engines import run_ssp, run_ssp_libcosim
     from rnsfmu.flex_study import FLEX_COLUMNS, simulate
@@ -350,7 +359,27 @@ def test_engines_agree(flex_ssp, name):
     assert set(FLEX_COLUMNS) <= set(ref.columns)
     assert np.max(np.abs(ref["base_x"])) > 1e-5         # the base does move
     assert_agrees(run_ssp(flex_ssp[name], "gauss-seidel"), ref, f"{name} fmpy gauss-seidel")
+    assert_agrees(run_ssp(flex_ssp[name], "jacobi"), ref_delay, f"{name} fmpy jacobi")
     assert_agrees(run_ssp_libcosim(flex_ssp[name]), ref_delay, f"{name} libcosim")
+
+
+def test_flex_scenario_resolution():
+    """The flex names route to the flexible plant and laws; the others as for the planar scenarios; unknown ones
+    and values out of range are refused with the name; a model override (m0) reaches the controller only."""
+    from rnsfmu.scenarios import ScenarioError, load_scenario
+    s = load_scenario("flex-rns-damp", **{"base.stiffness": 1e4, "controller.k_bd": 0.5, "kp": 50.0,
+                                          "model.base.mass": 1e3})
+    assert s.family == "flex" and s.value("plant.base.stiffness") == 1e4 and s.value("controller.k_bd") == 0.5
+    assert s.value("controller.kp") == 50.0 and s.value("plant.base.mass") == 30.0
+    assert s.p[list(s.plant_names).index("base.mass")] == 1e3
+    assert s.fmu_values()["controller"]["base.mass"] == 1e3 and s.fmu_values()["plant"]["base.mass"] == 30.0
+    assert load_scenario("flex-os-fixedmodel").value("controller.base_model") == 0.0
+    with pytest.raises(ScenarioError, match="k_bd"):
+        load_scenario("flex-os", k_bd=1.0)                 # OS-C has no base-damping term
+    with pytest.raises(ScenarioError, match="base.damping"):
+        load_scenario("flex-rns", **{"base.damping": -1.0})
+    with pytest.raises(ScenarioError, match="unknown parameter"):
+        load_scenario("flex-rns", nonsense=1.0)
 
 
 def test_rnsfmu_run_flex_scenario(flex_fmus, tmp_path):
