@@ -1,4 +1,5 @@
-"""Build an FMI 2.0 co-simulation FMU from an :class:`FmuSpec`.
+"""Build an FMI 2.0 FMU (co-simulation, and Model Exchange in the same binary when the spec offers it) from an
+:class:`FmuSpec`.
 
 ``build_fmu(spec, out_dir)`` writes ``out_dir/<id>/`` ::
 
