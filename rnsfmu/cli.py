@@ -541,6 +541,9 @@ def _planar_settable(s) -> list[Settable]:
             continue                                   # an alias of traj.KEY (below)
         unit, text = TRAJECTORY_INFO.get(key, ("", ""))
         rows.append(Settable("trajectory", key, _text(lists.get(key, "")), unit, text))
+    if s.family == "flex":                             # the base's springs, the laws' flexible-base options
+        from .flex_study import flex_settable
+        rows += [Settable(g, name, _text(v), unit, text) for g, name, v, unit, text in flex_settable(s)]
     for prm in trajectory_parameters(s.n_waypoints):
         short = prm.name[len("traj."):]
         rows.append(Settable("trajectory", prm.name, _text(w[prm.name]), prm.unit, prm.description,
