@@ -282,3 +282,16 @@ def fixed_base_gap(table: Table, s) -> dict[str, float]:
     return {"world_gap_to_fixed": float(np.max(np.abs(e_flex - e_fixed))),
             "fixed_base_tangential_error": float(np.max(np.abs(e_fixed))),
             "force_gap_to_fixed": float(np.max(np.abs(table["f_normal"][:n] - fixed["f_normal"][:n])))}
+
+
+def flex_settable(s) -> list[tuple]:
+    """The flex-only names ``--set`` accepts for the flex scenario ``s`` (for ``rnsfmu params``): (group, name,
+    value, unit, description) of the base's springs and of the laws' flexible-base options."""
+    plant, ctrl = flex_plant(), flex_controller(s.controller)
+    n_fixed = len(plant.params) - len(FLEX_PLANT_KEYS)
+    rows = [("surface/plant", prm.name, float(v), prm.unit, prm.description)
+            for prm, v in zip(plant.params[n_fixed:], s.q[n_fixed:])]
+    n0 = len(ctrl.fixed_params)
+    rows += [("controller", prm.name, float(v), prm.unit, prm.description)
+             for prm, v in zip(ctrl.params[n0:], s.c[n0:])]
+    return rows

@@ -408,3 +408,15 @@ def test_rns_tracks_as_if_the_base_were_fixed():
     s = load_scenario("flex-os-fixedmodel", stop_time=6.0)
     g = fixed_base_gap(simulate(s, progress=False), s)
     assert g["world_gap_to_fixed"] > g["fixed_base_tangential_error"]
+
+
+def test_params_lists_the_flex_names():
+    """`rnsfmu params flex-rns-damp` lists the base's springs and the laws' flex options; each is accepted by
+    `--set NAME=<its default>` and gives the scenario itself."""
+    from rnsfmu import cli
+    from rnsfmu.scenarios import load_scenario
+    rows = {r.name: r for r in cli.settable("flex-rns-damp")}
+    base = load_scenario("flex-rns-damp")
+    for name in ("base.stiffness", "base.damping", "base_model", "k_bd", "base_damping_target", "bd_mode"):
+        s = load_scenario("flex-rns-damp", **{name: float(rows[name].default)})
+        assert np.array_equal(s.q, base.q) and np.array_equal(s.c, base.c), name
