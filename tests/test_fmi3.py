@@ -425,7 +425,7 @@ def test_cross_platform_binaries(tmp_path):
     have = builder.available_platforms()
     if have == ["linux64"]:
         pytest.skip("no cross compiler here (pip install 'rnsfmu[cross]')")
-    fmu = build_fmu3(trajectory_spec(), tmp_path / "f", platforms=",".join(have))
+    fmu = build_fmu3(trajectory_spec(), FMU3_DIR.parent / "fmus3-cross", platforms=",".join(have))  # cached
     with zipfile.ZipFile(fmu) as z:
         names = set(z.namelist())
         for p in have:
@@ -436,7 +436,21 @@ def test_cross_platform_binaries(tmp_path):
                 out.parent.mkdir(parents=True, exist_ok=True)
                 out.write_bytes(z.read(member))
                 builder.check_binary(out, p, fmi_version=3)
-    shutil.rmtree(tmp_path / "f", ignore_errors=True)
+
+
+def test_cli_build_fmi3(fmus3):
+    """`rnsfmu build --fmi 3 --platforms linux64` names the FMI 3.0 FMUs in BUILD/fmus3 (up to date: none rebuilt)."""
+    import subprocess
+    import sys
+    exe = Path(sys.executable).parent / "rnsfmu"
+    r = subprocess.run([str(exe), "build", "--fmi", "3", "--platforms", "linux64"], capture_output=True,
+                       text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert sorted(Path(x).name for x in r.stdout.split()) == sorted(f"{m}.fmu" for m in IDS)
+    assert all(Path(x).parent == FMU3_DIR for x in r.stdout.split())
+    assert ".ssp" not in r.stdout
+    bad = subprocess.run([str(exe), "build", "--fmi", "4"], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode != 0 and "--fmi" in bad.stderr
 
 
 # ------------------------------------------------------------------------------ fmpy's simulate_fmu, toys
