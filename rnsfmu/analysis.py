@@ -941,6 +941,10 @@ def cmd_analyze(args) -> int:
               f"studies' sampled loop (its task frame and 2-D mobility tensors); run it on a planar scenario",
               file=sys.stderr)
         return 2
+    if not args.scenario.endswith(".ssp") and scenario_family(args.scenario) == "flex":
+        print(f"rnsfmu: error: scenario {args.scenario!r} is on the flexible base: the linear analysis is of the "
+              f"fixed-base planar studies' sampled loop; run it on a planar scenario", file=sys.stderr)
+        return 2
     try:
         analyze(args.scenario, args.out, delay=True if args.delay else None, damping=args.damping,
                 plots=not args.no_plots, maps=not args.no_maps, **overrides)
