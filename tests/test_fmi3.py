@@ -771,3 +771,16 @@ def test_me_call_sequence(fmus3, tmp_path):
         assert "a Model Exchange function, but this instance is Co-Simulation" in cs.log.text()
     finally:
         cs.free()
+
+
+def test_build_key_has_the_version(fmus3):
+    """The FMI 3.0 build key differs from the FMI 2.0 one of the same spec; an unchanged FMU is not rebuilt."""
+    from rnsfmu.fmu import builder, builder3
+    from rnsfmu.fmu.models import trajectory_spec
+    spec = trajectory_spec()
+    assert builder3._base_hash3(spec, "-O2") != builder._base_hash(spec, "-O2")
+    before = fmus3["rnsfmu_trajectory"].stat().st_mtime_ns
+    assert builder.build_fmu(spec, FMU3_DIR, fmi_version=3) == fmus3["rnsfmu_trajectory"]
+    assert fmus3["rnsfmu_trajectory"].stat().st_mtime_ns == before
+    with pytest.raises(builder.BuildError, match="2 or 3"):
+        builder.build_fmu(spec, FMU3_DIR, fmi_version=1)
