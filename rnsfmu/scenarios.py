@@ -380,9 +380,21 @@ def _check(params, values, name: str, what: str) -> None:
         raise ScenarioError(f"scenario {name!r}: {exc}") from None
 
 
+_FUNCTIONS: dict = {}
+
+
+def arm_functions(arm) -> dict:
+    """``arm.functions()`` built once per arm object and process (building them takes ~0.1 s, a scenario's
+    resolution needs them twice; a sweep resolves one scenario per run)."""
+    hit = _FUNCTIONS.get(id(arm))
+    if hit is None or hit[0] is not arm:
+        hit = _FUNCTIONS[id(arm)] = (arm, arm.functions())
+    return hit[1]
+
+
 def _check_pose(plant: PlantSystem, theta0, p_arm, name: str) -> None:
     """Refuse a singular start pose: the task Jacobian (EE position in the arm's plane) loses rank."""
-    J = np.array(plant.arm.functions()["J6"](theta0, p_arm))[list(plant.desc.plane), :]
+    J = np.array(arm_functions(plant.arm)["J6"](theta0, p_arm))[list(plant.desc.plane), :]
     sv = np.linalg.svd(J, compute_uv=False)
     if sv[-1] < SINGULAR_SV * max(sv[0], 1e-300):
         raise ScenarioError(f"scenario {name!r}: theta0 = {np.degrees(theta0).round(6).tolist()} deg is a singular "
@@ -409,7 +421,7 @@ def _resolve(name: str, raw: dict) -> Scenario:
     pvals = {k: _float(v, f"plant parameter {k}") for k, v in pvals.items()}
     q = plant.vector(**{k: v for k, v in pvals.items()})
     _check(plant.params, q, name, "plant")
-    fns = arm.functions()
+    fns = arm_functions(arm)
     p_arm = q[:arm.np]
     plane = list(desc.plane)
     _check_pose(plant, theta0, p_arm, name)

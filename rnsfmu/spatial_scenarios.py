@@ -33,7 +33,7 @@ from .plant.arms import arm_description, resolve_arm
 from .plant.description import DescriptionError
 from .plant.table import TablePlant
 from .scenarios import (MAX_SAMPLES, Scenario, ScenarioError, _bool, _check, _float, _floats, _ro, _steps,
-                        SINGULAR_SV)
+                        SINGULAR_SV, arm_functions)
 
 SETTINGS = ("description", "arm", "controller", "stop_time", "sampling_period", "substep", "delay", "theta0",
             "theta0_deg", "theta_dot0")
@@ -120,7 +120,7 @@ def _check_pose(desc, arm_model, theta0, p, name):
     if desc.n < 6:
         raise ScenarioError(f"scenario {name!r}: arm {desc.name!r} has {desc.n} joints; the 6-D pose task (TCP in "
                             f"the plane, force along the normal, orientation held) needs at least 6")
-    J = np.array(arm_model.functions()["J6"](theta0, p))
+    J = np.array(arm_functions(arm_model)["J6"](theta0, p))
     sv = np.linalg.svd(J, compute_uv=False)
     if sv[-1] < SINGULAR_SV * sv[0]:
         raise ScenarioError(f"scenario {name!r}: theta0 = {np.round(theta0, 6).tolist()} rad is a singular "
@@ -157,7 +157,7 @@ def resolve_spatial(name: str, raw: dict, overrides: dict) -> Scenario:
             raise ScenarioError(f"scenario {name!r}: unknown plant parameter {k!r}; valid: {', '.join(plant.names)}")
     q = plant.vector(**pvals)
     p_arm = q[:arm.np]
-    fns = arm.functions()
+    fns = arm_functions(arm)
     tcp, R_tcp = (np.array(v) for v in fns["ee"](theta0, p_arm))
     tcp = tcp.ravel()
     for i, a in enumerate("xyz"):
