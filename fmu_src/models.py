@@ -15,6 +15,7 @@ import numpy as np
 from ..controller import Controller
 from ..plant import PlantSystem, paper_arm
 from ..plant.parameters import Parameter
+from .docs import icon_data
 from .spec import FmuSpec, Variable
 
 MIN_SUBSTEP = 1e-7     # s: below it one 1 ms step would take > 1e4 substeps of no use
@@ -105,6 +106,7 @@ def plant_spec(plant: PlantSystem | None = None, model_identifier="rnsfmu_plant"
     return FmuSpec(model_identifier, "Planar 3R arm in contact with a circular surface (bilateral or unilateral "
                    "spring/damper along the normal), fixed-step RK4", params, inputs, outputs, 3 * n,
                    init, step, output, substep_parameter="substep",
+                   extra={"icon": icon_data("plant", plant.desc)},
                    **plant_model_exchange(n, nq, len(params), f["ode"]))
 
 
@@ -157,7 +159,10 @@ def controller_spec(kind: str, plant: PlantSystem | None = None, model_identifie
     title = {"rns": "Reaction null-space motion/force controller RNS-C (Nenchev, Okawa, Sone 2015, (32)-(33))",
              "os": "Operational-space motion/force controller OS-C ((5)-(6))"}[kind]
     # Model Exchange: an algebraic block (no states; the outputs are functions of the inputs)
-    return FmuSpec(name, title, params, inputs, outputs, 0, init, step, output, model_exchange=True)
+    # fb_mode stays an Integer (0..2, meanings in its description), not an FMI Enumeration: libcosim ignores an
+    # ssv:Integer value bound to an Enumeration variable and aborts on ssv:Enumeration (docs/importers/README.md)
+    return FmuSpec(name, title, params, inputs, outputs, 0, init, step, output, model_exchange=True,
+                   extra={"icon": icon_data(kind, plant.desc)})
 
 
 def trajectory_spec(n_waypoints: int = 3, model_identifier="rnsfmu_trajectory") -> FmuSpec:
@@ -176,17 +181,13 @@ def trajectory_spec(n_waypoints: int = 3, model_identifier="rnsfmu_trajectory") 
     output = ca.Function("traj_output", [x, u, p, t], [ca.vertcat(*traj(t, p))], ["x", "u", "p", "t"], ["y"])
     return FmuSpec(model_identifier, f"Reference of the studies: quintic arc-angle splines through {n_waypoints} "
                    "waypoints and a quintic force ramp", params, [], outputs, 0, init, step, output,
-                   model_exchange=True)
+                   model_exchange=True, extra={"icon": icon_data("trajectory")})
 
 
 def all_specs() -> list[FmuSpec]:
     """Every FMU of the project, for the paper's arm."""
-    from .docs import icon_data
     plant = PlantSystem(paper_arm())
-    specs = [plant_spec(plant), controller_spec("rns", plant), controller_spec("os", plant), trajectory_spec()]
-    for spec, kind in zip(specs, ("plant", "rns", "os", "trajectory")):
-        spec.extra["icon"] = icon_data(kind, plant.desc if kind != "trajectory" else None)
-    return specs
+    return [plant_spec(plant), controller_spec("rns", plant), controller_spec("os", plant), trajectory_spec()]
 
 
 def build_all(out_dir, progress=None) -> dict[str, Path]:

@@ -24,6 +24,7 @@ from ..controller.spatial_task import SpatialTaskController
 from ..plant.description import ArmDescription
 from ..plant.table import TablePlant
 from .models import _joint_vars, _param_vars, plant_init, plant_model_exchange, state_parameters
+from .docs import icon_data
 from .spec import FmuSpec, Variable
 
 XYZ = "xyz"
@@ -78,7 +79,7 @@ def table_plant_spec(plant: TablePlant, model_identifier: str) -> FmuSpec:
     return FmuSpec(model_identifier, f"Spatial arm with its tool centre point in contact with a plane (bilateral or "
                    f"unilateral spring/damper along the normal, optional viscous-Coulomb friction), gravity, fixed-step "
                    f"RK4; {arm_summary(desc)}", params, inputs, outputs, 3 * n, init, step, output,
-                   substep_parameter="substep", extra={"arm": desc.name},
+                   substep_parameter="substep", extra={"arm": desc.name, "icon": icon_data("plant", desc)},
                    **plant_model_exchange(n, nq, len(params), f["ode"]))
 
 
@@ -123,8 +124,8 @@ def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: s
     title = {"rns": "Reaction null-space motion/force controller RNS-C (Nenchev, Okawa, Sone 2015, (32)-(33))",
              "os": "Operational-space motion/force controller OS-C ((5)-(6))"}[kind]
     return FmuSpec(model_identifier, f"{title}, 6-D pose task with force along the plane's normal; "
-                   f"{arm_summary(desc)}", params, inputs, outputs, 0, init, step, output, extra={"arm": desc.name},
-                   model_exchange=True)
+                   f"{arm_summary(desc)}", params, inputs, outputs, 0, init, step, output,
+                   extra={"arm": desc.name, "icon": icon_data(kind, desc)}, model_exchange=True)
 
 
 def path_spec(n_segments: int = N_SEGMENTS, model_identifier="rnsfmu_path") -> FmuSpec:
@@ -142,19 +143,15 @@ def path_spec(n_segments: int = N_SEGMENTS, model_identifier="rnsfmu_path") -> F
     output = ca.Function("path_output", [x, u, p, t], [ca.vertcat(*path(t, p))], ["x", "u", "p", "t"], ["y"])
     return FmuSpec(model_identifier, f"Reference of the spatial studies: {n_segments} path segments (lines, arcs, "
                    "pauses) in a plane with quintic timing, and a quintic force ramp", params, [], outputs, 0,
-                   init, step, output, model_exchange=True)
+                   init, step, output, model_exchange=True, extra={"icon": icon_data("path")})
 
 
 def arm_specs(desc: ArmDescription, name: str | None = None) -> list[FmuSpec]:
     """The four FMUs of a spatial arm: plant, RNS-C, OS-C, path."""
     ids = identifiers(name or desc.name)
-    from .docs import icon_data
     plant = TablePlant(desc)
-    specs = [table_plant_spec(plant, ids["plant"]), spatial_controller_spec(desc, "rns", ids["rns"]),
-             spatial_controller_spec(desc, "os", ids["os"]), path_spec()]
-    for spec, kind in zip(specs, ("plant", "rns", "os", "path")):
-        spec.extra["icon"] = icon_data(kind, desc if kind != "path" else None)
-    return specs
+    return [table_plant_spec(plant, ids["plant"]), spatial_controller_spec(desc, "rns", ids["rns"]),
+            spatial_controller_spec(desc, "os", ids["os"]), path_spec()]
 
 
 def build_arm(desc: ArmDescription, out_dir, name: str | None = None, progress=None) -> dict[str, Path]:

@@ -32,6 +32,7 @@ from .analysis import AnalysisError, LoopStructure, loop_structure, substeps
 from .controller.laws import Controller
 from .refsim import controller_function
 from .scenarios import Scenario, plant_system
+from .ssp.sspxml import value_type
 
 CTRL_INPUTS = ["theta[1]", "theta[2]", "theta[3]", "theta_dot[1]", "theta_dot[2]", "theta_dot[3]", "f_meas",
                "x_des", "v_des", "a_des", "f_des", "base_force_x", "base_force_z"]
@@ -60,7 +61,7 @@ class FmuInstance:
         for n, v in values.items():
             if n not in self.vars:
                 raise AnalysisError(f"FMU {self.md.modelName!r} has no variable {n!r}")
-            by[self.vars[n].type].append((self.vr[n], v))
+            by[value_type(self.vars[n])].append((self.vr[n], v))
         if by["Real"]:
             self.fmu.setReal([a for a, _ in by["Real"]], [float(b) for _, b in by["Real"]])
         if by["Integer"]:

@@ -135,7 +135,8 @@ class RawFmu:
         from fmpy.fmi2 import FMU2Slave
         md = read_model_description(str(fmu_path))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        types = {v.name: v.type for v in md.modelVariables}
+        from .ssp.sspxml import value_type
+        types = {v.name: value_type(v) for v in md.modelVariables}
         self.slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path), str(workdir)),
                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
         self.slave.instantiate()

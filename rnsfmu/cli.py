@@ -802,6 +802,28 @@ def cmd_diagram(args) -> int:
     return 0
 
 
+def _add_crosscheck(p: argparse.ArgumentParser):
+    p.add_argument("--scenario", default="study1-rns", help="the system whose FMUs are recorded (default: study1-rns)")
+    p.add_argument("--set", dest="assignments", action="append", default=[], metavar="NAME=VALUE",
+                   help="run settings only (stop_time, sampling_period): FMU parameters stay at their defaults")
+    p.add_argument("--out", type=Path, required=True, help="the folder of the cross-check tree")
+    _add_build_dir(p)
+
+
+def cmd_crosscheck(args) -> int:
+    """Reference results of every FMU of a scenario in the FMI cross-check layout."""
+    from .crosscheck import crosscheck
+    from .engines import build_dir, ensure_fmus
+    from .progress import say
+    from .scenarios import load_scenario
+    s = load_scenario(args.scenario, **_overrides(args.assignments))
+    fmu_dir = build_dir(args.build_dir) / "fmus"
+    ensure_fmus(s, fmu_dir, say=say)
+    for folder in crosscheck(s, args.out, fmu_dir, package_version()):
+        print(f"wrote {folder}")
+    return 0
+
+
 def _add_bench(p: argparse.ArgumentParser):
     p.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
     p.add_argument("--quick", action="store_true", help="few repeats (a smoke run; numbers are rough)")
@@ -888,6 +910,7 @@ SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
     "run": (_add_run, cmd_run, "run one scenario, write its CSV, metrics JSON and .meta.json (units, provenance)"),
     "report": (_add_report, cmd_report, "run all scenarios, print the comparison table, write the plots"),
     "build": (_add_build, cmd_build, "build the FMUs (plant, RNS-C, OS-C, trajectory) and the scenarios' .ssp"),
+    "crosscheck": (_add_crosscheck, cmd_crosscheck, "reference results of the FMUs in the FMI cross-check layout"),
     "diagram": (_add_diagram, cmd_diagram, "the block diagram of a scenario's SSP system (PNG, Mermaid)"),
     "export-c": (_add_export_c, cmd_export_c, "export a control law as plain C for an embedded target"),
     "bench": (_add_bench, cmd_bench, "benchmark the laws and the co-simulation against the alternatives"),

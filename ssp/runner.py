@@ -147,7 +147,7 @@ def _parameter_set(data: bytes, name: str) -> list[tuple[str, str, object, str |
 
 def _check_range(v, value, what: str) -> None:
     """The bound value within the FMU variable's declared min/max (what the FMU enforces too)."""
-    if v.type not in ("Real", "Integer"):
+    if sspxml.value_type(v) not in ("Real", "Integer"):
         return
     x = float(value)
     if not math.isfinite(x):
@@ -262,7 +262,7 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
                     raise SSPError(f"{loc}: the FMU {comp.source} has no variable {con.name!r}")
                 if v.causality != con.kind:
                     raise SSPError(f"{loc}: kind {con.kind!r} but the FMU's variable is a {v.causality}")
-                if typ is not None and typ != v.type:
+                if typ is not None and typ != sspxml.value_type(v):
                     raise SSPError(f"{loc}: type {typ} but the FMU's variable is {v.type}")
                 if unit is not None and unit not in units:
                     raise SSPError(f"{loc}: unit {unit!r} is not defined in ssd:Units")
@@ -280,7 +280,7 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
                     if v.causality not in ("parameter", "input"):
                         raise SSPError(f"{origin}: {pname!r} of component {comp.name!r} is a {v.causality}, "
                                        f"not a parameter")
-                    if typ != v.type:
+                    if typ != sspxml.value_type(v):
                         raise SSPError(f"{origin}: type {typ} but {comp.name}.{pname} is {v.type}")
                     if typ == "Real" and unit is not None and not _units_equal(unit, v.unit, units):
                         raise SSPError(f"{origin}: unit {unit!r} but {comp.name}.{pname} has unit {v.unit!r}")

@@ -313,12 +313,18 @@ def _interface(fmu: Path):
         raise SSPError(f"{fmu}: cannot read modelDescription.xml: {e}") from None
 
 
+def value_type(var) -> str:
+    """The SSP type of an FMU variable's values: an FMI 2.0 Enumeration is set and got as the Integer it is
+    (fmi2SetInteger), so it is bound with ssv:Integer and connected as ssc:Integer (what libcosim reads)."""
+    return "Integer" if var.type == "Enumeration" else var.type
+
+
 def _binding(var, value, where: str) -> Parameter:
     if var.causality != "parameter":
         raise SSPError(f"{where}: {var.name!r} is a {var.causality}, not a parameter")
     if var.type == "Boolean":
         return Parameter(var.name, "Boolean", bool(value))
-    if var.type == "Integer":
+    if value_type(var) == "Integer":
         return Parameter(var.name, "Integer", int(round(value)))
     return Parameter(var.name, "Real", float(value), var.unit or None)
 
@@ -334,7 +340,7 @@ def pack_fmus(path, name: str, fmus: dict, values: dict, connections, descriptio
         fmu = Path(fmu)
         md = _interface(fmu)
         by_name = {v.name: v for v in md.modelVariables}
-        connectors = [Connector(v.name, v.causality, v.type, (v.unit or None) if v.type == "Real" else None)
+        connectors = [Connector(v.name, v.causality, value_type(v), (v.unit or None) if v.type == "Real" else None)
                       for v in md.modelVariables if v.causality in ("input", "output")]
         params = []
         for pname, value in values.get(comp, {}).items():

@@ -39,7 +39,8 @@ def container_fmu(ssp, work, step, ids: dict, values: dict):
         types = {v.name: v.type for v in read_model_description(
             str(work / ssp.with_suffix(".dir").name / f"{ids[comp]}.fmu")).modelVariables}
         for k, v in vals.items():
-            text = {"Real": repr(float(v)), "Integer": str(int(round(v))), "Boolean": "true" if v else "false"}
+            text = {"Real": repr(float(v)), "Integer": str(int(round(v))), "Enumeration": str(int(round(v))),
+                    "Boolean": "true" if v else "false"}
             asm.root.add_start_value(by_id[ids[comp]], k, text[types[k]])
     asm.make_fmu()
     return work / ssp.with_suffix(".fmu").name

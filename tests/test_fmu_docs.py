@@ -206,7 +206,8 @@ def test_planar_fmus_have_documentation(fmus):
     _, ctrl = page_of(fmus["rnsfmu_rns_controller"])
     words = " ".join("".join(ctrl.text).split())
     assert "receives from the trajectory: x_des, v_des, a_des, f_des." in words
-    # the fb_mode option of RNS-C: its range shown (Integer 0..2) and its meaning in the description
+    # the fb_mode option of RNS-C: its range shown (Integer 0..2) and its meaning in the description (an Integer,
+    # not an Enumeration: libcosim would not apply an SSP value to an Enumeration, tests/test_ssp.py)
     row = next(r for r in ctrl.tables[0] if r[0] == "fb_mode")
     assert row[1] == "Integer" and row[5:7] == ["0", "2"] and "1 delayed" in row[7]
 

@@ -71,7 +71,7 @@ def test_fmutool_check(fmus, ident):
 def test_controller_fmu_equals_casadi(fmus, tmp_path, kind):
     """tau and every diagnostic of the FMU equal the CasADi law on 100 random inputs (1e-12)."""
     arm = P.ArmModel(P.paper_arm())
-    ctrl = Controller(arm, kind)
+    ctrl = Controller(arm, kind, surface=P.PlantSystem(P.paper_arm()).surface_model())   # the FMU's defaults
     f = ctrl.function()
     s = Slave(fmus[f"rnsfmu_{kind}_controller"], tmp_path)
     s.init()

@@ -193,7 +193,7 @@ def test_controller_fmu_at_the_stretched_arm(fmus, tmp_path, kind, arm):
     law (1e-12), damping_active = 1; then a regular pose clears the flag."""
     s = _Slave(fmus[f"rnsfmu_{kind}_controller"], tmp_path)
     inputs = [v.name for v in s.md.modelVariables if v.causality == "input"]
-    ctrl = Controller(arm, kind)
+    ctrl = Controller(arm, kind, surface=P.PlantSystem(arm.desc).surface_model())   # the FMU's defaults
     ref = np.concatenate([np.array(v).ravel() for v in ctrl.function()(
         np.zeros(3), np.zeros(3), 0, 0, 0, 0, 0, np.zeros(2), ctrl.values, arm.layout.values)])
     s.fmu.setupExperiment(startTime=0.0)

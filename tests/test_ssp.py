@@ -137,6 +137,30 @@ def test_libcosim_equals_reference_with_delay(ssp_dir, fmu_dir, name):
     assert_agrees(t, reference(name, True), f"{name} libcosim")
 
 
+def test_option_parameter_reaches_every_engine(fmu_dir, tmp_path):
+    """RNS-C's fb_mode (an Integer option, 0..2) bound in the .ssv is applied by fmpy and by libcosim: with
+    fb_mode = 1 (delayed F_B) each run equals the reference simulation with the same option to 1e-9.
+
+    Why an Integer and not an FMI Enumeration (measured with libcosimpy 0.0.x): libcosim silently ignores an
+    ssv:Integer value bound to an Enumeration variable (its run equalled fb_mode = 0 to 2e-10) and aborts on an
+    ssv:Enumeration value (ssp_parser.cpp: Internal error). So the option stays an Integer with min/max."""
+    from fmpy import read_model_description
+    var = next(v for v in read_model_description(str(fmu_dir / "rnsfmu_rns_controller.fmu")).modelVariables
+               if v.name == "fb_mode")
+    assert var.type == "Integer" and (var.min, var.max) == ("0", "2")
+    s = load_scenario("study1-rns", fb_mode=1, stop_time=0.5)
+    path = build_ssp(s, fmu_dir, tmp_path)
+    with zipfile.ZipFile(path) as z:
+        ssv = z.read("resources/controller.ssv").decode()
+    assert re.search(r'<ssv:Parameter name="fb_mode">\s*<ssv:Integer value="1"/>', ssv)
+    from rnsfmu.refsim import simulate
+    base = simulate(load_scenario("study1-rns", stop_time=0.5), delay=True, progress=False)
+    for table, delay in ((run_ssp(path, "gauss-seidel"), False), (run_ssp(path, "jacobi"), True),
+                         (run_ssp_libcosim(path), True)):
+        assert_agrees(table, simulate(s, delay=delay, progress=False), f"fb_mode = 1, delay {delay}")
+    assert np.max(np.abs(table["tau[1]"] - base["tau[1]"])) > 1e-6      # and 1 is not 0
+
+
 # --------------------------------------------------------------------------- bad input
 
 def _rewrite(src: Path, dst: Path, member: str, fn=None, drop=False) -> Path:
