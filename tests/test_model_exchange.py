@@ -177,10 +177,12 @@ def recorded(fmus, tmp_path_factory):
     return tau
 
 
-def _cs_plant(path, tmp, tau, substep):
-    """The co-simulation plant alone under tau (held per step): theta, theta_dot at every communication point."""
-    md, s, v = _slave(path, tmp, f"replay{substep}")
+def _cs_plant(path, tmp, tau, substep, unilateral=False, f_normal=None):
+    """The co-simulation plant alone under tau (held per step): theta, theta_dot at every communication point
+    (and f_normal appended to the list ``f_normal`` when given)."""
+    md, s, v = _slave(path, tmp, f"replay{substep}{unilateral}{len(tau)}{abs(hash(tau.tobytes()))}")
     s.setReal([v["substep"]], [substep])
+    s.setBoolean([v["surface.unilateral"]], [unilateral])
     s.exitInitializationMode()
     names = [f"theta[{k}]" for k in (1, 2, 3)] + [f"theta_dot[{k}]" for k in (1, 2, 3)]
     out = [s.getReal([v[n] for n in names])]
@@ -188,12 +190,14 @@ def _cs_plant(path, tmp, tau, substep):
         s.setReal([v[f"tau[{j}]"] for j in (1, 2, 3)], list(row))
         s.doStep(currentCommunicationPoint=k * STEP, communicationStepSize=STEP)
         out.append(s.getReal([v[n] for n in names]))
+        if f_normal is not None:
+            f_normal.append(s.getReal([v["f_normal"]])[0])
     s.terminate()
     s.freeInstance()
     return np.array(out)
 
 
-def _me_plant(path, tau, rtol):
+def _me_plant(path, tau, rtol, unilateral=False):
     """fmpy's ME simulation (CVode) of the plant under tau held per step: theta, theta_dot on the step grid."""
     N = len(tau)
     # piecewise-constant input table: each step's torque from t_k to t_k+1 (duplicate times = discontinuities,
@@ -204,7 +208,8 @@ def _me_plant(path, tau, rtol):
     signals = np.array([tuple([ti] + list(r)) for ti, r in zip(t, rows)], dtype=dtype)
     names = [f"theta[{k}]" for k in (1, 2, 3)] + [f"theta_dot[{k}]" for k in (1, 2, 3)]
     res = simulate_fmu(str(path), fmi_type="ModelExchange", solver="CVode", relative_tolerance=rtol,
-                       stop_time=N * STEP, output_interval=STEP, input=signals, output=names)
+                       stop_time=N * STEP, output_interval=STEP, input=signals, output=names,
+                       start_values={"surface.unilateral": unilateral})
     grid = np.arange(N + 1) * STEP
     # fmpy records left and right values at an input event; the states are continuous, both agree
     return np.column_stack([np.interp(grid, res["time"], res[n]) for n in names])
@@ -231,6 +236,25 @@ def test_me_plant_equals_cs_plant_under_recorded_torques(fmus, recorded, tmp_pat
     # the comparison can fail: the CS plant with its default substep (1e-4) is not that close to the ME solution
     coarse = _cs_plant(fmus["rnsfmu_plant"], tmp_path, tau * 1.01, 1e-4)
     assert np.abs(coarse - me).max() > 1e-5
+
+
+def test_me_unilateral_contact_needs_no_event_indicator(fmus, recorded, tmp_path, record):
+    """Unilateral contact, the EE lifted off and back (a -10 N m pulse on joint 3 over 0.3 .. 0.6 s): the kink of
+    max(0, K delta + D delta_dot) passes without an event indicator; ME still converges to the CS plant."""
+    tau = recorded.copy()
+    tau[300:600, 2] -= 10.0
+    fn = []
+    cs = _cs_plant(fmus["rnsfmu_plant"], tmp_path, tau, 1e-5, unilateral=True, f_normal=fn)
+    fn = np.array(fn)
+    assert (fn == 0).mean() > 0.3 and fn.max() > 50.0, "no contact loss and impact: nothing is tested"
+    err = np.abs(_me_plant(fmus["rnsfmu_plant"], tau, 1e-10, unilateral=True) - cs)
+    fine = np.abs(_me_plant(fmus["rnsfmu_plant"], tau, 1e-12, unilateral=True) - cs)
+    record("ME vs CS, unilateral contact lost and regained", {
+        "time without contact": (fn == 0).mean(), "rtol 1e-10: max |dtheta|": err[:, :3].max(),
+        "max |dtheta_dot|": err[:, 3:].max(), "rtol 1e-12: max |dtheta|": fine[:, :3].max(),
+        "max |dtheta_dot| ": fine[:, 3:].max()})
+    assert err[:, :3].max() < 2e-6 and err[:, 3:].max() < 2e-5
+    assert fine.max() < err.max() / 10
 
 
 def test_me_directional_derivatives_equal_finite_differences(fmus, tmp_path):
