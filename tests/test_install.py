@@ -55,3 +55,16 @@ def test_main_job_runs_without_the_extras(fmus, tmp_path):
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("rnsfmu:")]
     assert len(lines) == 1 and "pip install 'rnsfmu[libcosim]'" in lines[0], r.stderr[-2000:]
     assert "Traceback" not in r.stderr
+
+
+def test_readme_commands_install_what_they_run():
+    """The README's set-up command installs the cross compiler (the FMUs it builds carry win64 and darwin64
+    binaries); its test command installs the test extra."""
+    import re
+    text = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```sh\n(.*?)```", text, re.S)
+    setup = next(b for b in blocks if "rnsfmu report" in b)
+    test = next(b for b in blocks if "pytest" in b)
+    assert 'pip install -e ".[cross]"' in setup
+    assert 'pip install -e ".[test]"' in test
+
