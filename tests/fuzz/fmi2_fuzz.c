@@ -1462,6 +1462,108 @@ done:
     return 1;
 }
 
+/* The same as a Model Exchange instance, when the library has the ME functions and instantiates one: an
+ * explicit-Euler integration of N steps (fmi2SetTime, fmi2SetContinuousStates, fmi2GetDerivatives, outputs,
+ * fmi2CompletedIntegratorStep), an event every 100 steps (fmi2EnterEventMode, fmi2NewDiscreteStates,
+ * fmi2EnterContinuousTimeMode), an FMU state round trip; every call must return fmi2OK. */
+static int normal_run_me(long steps)
+{
+    fmi2CallbackFunctions cb;
+    fmi2Component c;
+    fmi2FMUstate state = NULL;
+    fmi2ValueReference in[MAX_VARS], out[MAX_VARS];
+    double in0[MAX_VARS], y[MAX_VARS], x[MAX_ARRAY], dx[MAX_ARRAY];
+    size_t n_in = 0, n_out = 0, nx = n_states(), i;
+    long mark = n_blocks, k;
+    double t = spec.start, h = spec.step;
+    fmi2EventInfo info;
+    fmi2Boolean enter = fmi2False, term = fmi2False;
+    if (api.GetDerivatives == NULL || nx > MAX_ARRAY)
+        return 1;
+    for (i = 0; i < (size_t)spec.n_vars; i++) {
+        const Var *v = &spec.vars[i];
+        if (v->type != 'R')
+            continue;
+        if (strcmp(v->causality, "input") == 0) {
+            in0[n_in] = v->has_start ? v->start : 0.0;
+            in[n_in++] = v->vr;
+        } else if (strcmp(v->causality, "output") == 0 || strcmp(v->causality, "local") == 0) {
+            out[n_out++] = v->vr;
+        }
+    }
+    memset(&cb, 0, sizeof cb);
+    cb.logger = cb_logger;
+    cb.allocateMemory = cb_allocate;
+    cb.freeMemory = cb_free;
+    cb.componentEnvironment = &envs[MAX_SLOTS];
+    call_begin("fmi2Instantiate");
+    c = api.Instantiate("normal-me", fmi2ModelExchange, spec.guid, spec.resources[0] ? spec.resources : NULL,
+                        &cb, fmi2False, fmi2True);
+    call_end(fmi2OK);
+    if (c == NULL) {
+        if (!opt.quiet)
+            printf("NOTE no Model Exchange instance (co-simulation only?): ME normal run skipped\n");
+        return 1;
+    }
+    if (!normal_status("fmi2SetupExperiment", CALL(SetupExperiment, c, fmi2False, 0.0, t, fmi2False, 0.0)) ||
+        !normal_status("fmi2EnterInitializationMode", CALL(EnterInitializationMode, c)) ||
+        (n_in && !normal_status("fmi2SetReal", CALL(SetReal, c, in, n_in, in0))) ||
+        !normal_status("fmi2ExitInitializationMode", CALL(ExitInitializationMode, c)) ||
+        !normal_status("fmi2NewDiscreteStates", CALL(NewDiscreteStates, c, &info)) ||
+        !normal_status("fmi2EnterContinuousTimeMode", CALL(EnterContinuousTimeMode, c)) ||
+        !normal_status("fmi2GetContinuousStates", CALL(GetContinuousStates, c, x, nx)) ||
+        !normal_status("fmi2GetNominalsOfContinuousStates", CALL(GetNominalsOfContinuousStates, c, dx, nx)))
+        goto done;
+    for (k = 0; k < steps; k++) {
+        double u[MAX_VARS];
+        for (i = 0; i < n_in; i++)
+            u[i] = in0[i] + 0.01 * (fabs(in0[i]) + 0.1) * sin(7.0 * t + (double)i);
+        if ((n_in && !normal_status("fmi2SetReal", CALL(SetReal, c, in, n_in, u))) ||
+            !normal_status("fmi2GetDerivatives", CALL(GetDerivatives, c, dx, nx)))
+            goto done;
+        for (i = 0; i < nx; i++)
+            x[i] += h * dx[i];
+        t += h;
+        if (!normal_status("fmi2SetTime", CALL(SetTime, c, t)) ||
+            !normal_status("fmi2SetContinuousStates", CALL(SetContinuousStates, c, x, nx)) ||
+            !normal_status("fmi2GetEventIndicators", CALL(GetEventIndicators, c, dx, 0)) ||
+            (n_out && !normal_status("fmi2GetReal", CALL(GetReal, c, out, n_out, y))) ||
+            !normal_status("fmi2CompletedIntegratorStep", CALL(CompletedIntegratorStep, c, fmi2True, &enter, &term)))
+            goto done;
+        for (i = 0; i < n_out; i++)
+            if (!isfinite(y[i])) {
+                fail(F_NORMAL, "ME: variable vr %u = %g at t = %g", (unsigned)out[i], y[i], t);
+                goto done;
+            }
+        if (enter || term) {
+            fail(F_NORMAL, "ME: fmi2CompletedIntegratorStep asked for %s", enter ? "an event" : "the end");
+            goto done;
+        }
+        if (k % 100 == 99 &&
+            (!normal_status("fmi2EnterEventMode", CALL(EnterEventMode, c)) ||
+             !normal_status("fmi2NewDiscreteStates", CALL(NewDiscreteStates, c, &info)) ||
+             !normal_status("fmi2EnterContinuousTimeMode", CALL(EnterContinuousTimeMode, c))))
+            goto done;
+        if (k == steps / 2) {
+            if (!normal_status("fmi2GetFMUstate", CALL(GetFMUstate, c, &state)) ||
+                !normal_status("fmi2SetFMUstate", CALL(SetFMUstate, c, state)) ||
+                !normal_status("fmi2FreeFMUstate", CALL(FreeFMUstate, c, &state)))
+                goto done;
+        }
+    }
+    normal_status("fmi2Terminate", CALL(Terminate, c));
+done:
+    if (state != NULL) CALL(FreeFMUstate, c, &state);
+    call_begin("fmi2FreeInstance");
+    api.FreeInstance(c);
+    call_end(fmi2OK);
+    if (n_blocks != mark) {
+        fail(F_LEAK, "ME normal run: %ld block(s) still allocated after fmi2FreeInstance", n_blocks - mark);
+        reclaim(mark);
+    }
+    return 1;
+}
+
 /* ----------------------------------------------------------------- driver */
 
 static void usage(void)
@@ -1590,6 +1692,7 @@ int main(int argc, char **argv)
     if (opt.normal_steps >= 0) {
         /* in this process: sanitizers see it directly, leaks checked at exit */
         normal_run(opt.normal_steps);
+        normal_run_me(opt.normal_steps);
         printf("NORMAL steps=%ld calls=%llu log_messages=%ld failures=%ld time=%.3fs\n",
                opt.normal_steps, (unsigned long long)shm->calls, shm->log_messages,
                shm->fails[F_NORMAL] + shm->fails[F_LEAK] + shm->fails[F_LOG] + shm->fails[F_BAD_FREE],
