@@ -1,5 +1,5 @@
 /*
- * fmi2_fuzz.c - random FMI 2.0 co-simulation call-sequence fuzzer.
+ * fmi2_fuzz.c - random FMI 2.0 call-sequence fuzzer (co-simulation and Model Exchange).
  *
  * Loads an FMU's shared library with dlopen and drives it with S random call
  * sequences; sequence i uses the seed BASE + i, so every failure is
