@@ -227,7 +227,7 @@ def test_a_valid_archive_still_runs_on_both_engines(base, sandbox):
     ("link1.ixx=5", "triangle inequality"),
     ("durations=0,3", "traj.duration1 = 0.0 s is outside"),
 ])
-@pytest.mark.parametrize("engine", ["fmpy", "reference"])
+@pytest.mark.parametrize("engine", ["fmpy", "libcosim", "reference"])
 def test_bad_values_are_refused_before_any_fmu_runs(assignment, message, engine, tmp_path, capsys):
     rc = cli.main(["run", "study1-rns", "--engine", engine, "--set", assignment, "--out", str(tmp_path),
                    "--no-progress"])
