@@ -20,7 +20,8 @@ import numpy as np
 from ..controller.flex import FlexController
 from ..plant import paper_arm
 from ..plant.flexbase import FlexBasePlant
-from .models import CONTROLLER_TUNABLE, _joint_vars, _param_vars, _plane_vars, state_parameters, trajectory_spec
+from .models import (CONTROLLER_TUNABLE, _joint_vars, _param_vars, _plane_vars, algebraic_functions, measured_inputs,
+                     planar_law_outputs, reference_vars, state_parameters, trajectory_spec)
 from .spec import FmuSpec, Variable
 
 FLEX_TUNABLE = CONTROLLER_TUNABLE + ("base_model", "k_bd", "base_damping_target", "bd_mode")
@@ -75,41 +76,23 @@ def flex_controller_spec(kind: str, plant: FlexBasePlant | None = None) -> FmuSp
     n, axes = plant.n, ["xyz"[a] for a in plant.desc.plane]
     params = _param_vars(ctrl.params, FLEX_TUNABLE) + _param_vars(plant.arm.layout.parameters)
     q0 = plant.desc.q0 if plant.desc.q0 is not None else np.zeros(n)
-    inputs = ([Variable(f"theta[{k}]", float(q0[k - 1]), "rad", f"measured joint angle, joint {k}")
-               for k in range(1, n + 1)]
-              + _joint_vars("theta_dot", n, "measured joint velocity", "rad/s")
-              + [Variable("f_meas", 0.0, "N", "measured normal contact force"),
-                 Variable("x_des", 0.0, "m", "desired arc length along the surface from the start point"),
-                 Variable("v_des", 0.0, "m/s", "desired tangential velocity"),
-                 Variable("a_des", 0.0, "m/s2", "desired tangential acceleration"),
-                 Variable("f_des", 0.0, "N", "desired normal contact force")]
+    inputs = (measured_inputs(n, q0) + reference_vars()
               + _plane_vars("base_force", axes, "measured force of the world on the base (F_B; base_model = 1) or "
                             "of the base on link 1 (base_model = 0, fb_mode = 1)", "N")
               + _plane_vars("base", axes, "measured base displacement", "m")
               + _plane_vars("base_v", axes, "measured base velocity", "m/s"))
-    outputs = (_joint_vars("tau", n, "joint torque command", "N.m")
-               + [Variable("cond_mobility", 1.0, "1", "condition number of the mobility tensor J M^-1 J^T"),
-                  Variable("cond_coupling", 1.0, "1", "condition number of M_Al M_Al^T"),
-                  Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm (model)"),
-                  Variable("x", 0.0, "m", "measured arc length along the surface"),
-                  Variable("v", 0.0, "m/s", "measured tangential velocity"),
-                  Variable("force_error", 0.0, "N", "f_des - f_meas"),
-                  Variable("damping_active", 0.0, "1", "1 when a damped (singularity-robust) inverse acts"),
+    outputs = (planar_law_outputs(n)
+               + [Variable("damping_active", 0.0, "1", "1 when a damped (singularity-robust) inverse acts"),
                   Variable("damping_factor", 0.0, "1", "1 - (s / damping.threshold)^2 of the most damped inverse")]
                + _plane_vars("F_B", axes, "base force used by the law (zero for OS-C)", "N"))
     nc = len(ctrl.params)
-    x = ca.SX.sym("x", 0)
-    u = ca.SX.sym("u", len(inputs))
-    p = ca.SX.sym("p", len(params))
-    t, h = ca.SX.sym("t"), ca.SX.sym("h")
+    u, p, t = ca.SX.sym("u", len(inputs)), ca.SX.sym("p", len(params)), ca.SX.sym("t")
     i = 2 * n
     args = [u[:n], u[n:i], u[i], u[i + 1], u[i + 2], u[i + 3], u[i + 4], u[i + 5:i + 7], u[i + 7:i + 9],
             u[i + 9:i + 11], p[:nc], p[nc:]]
     y = ca.vertcat(*law(*args))
     name = controller_id(kind)
-    init = ca.Function(f"{kind}_flex_init", [p], [ca.DM.zeros(0)], ["p"], ["x0"])
-    step = ca.Function(f"{kind}_flex_step", [x, u, p, t, h], [x], ["x", "u", "p", "t", "h"], ["x_next"])
-    output = ca.Function(f"{kind}_flex_output", [x, u, p, t], [y], ["x", "u", "p", "t"], ["y"])
+    init, step, output = algebraic_functions(f"{kind}_flex", u, p, t, y)
     title = {"rns": "RNS-C on a flexible base: measured F_B and base velocity, floating-base model (issue 13)",
              "os": "OS-C on a flexible base: fixed-base model (base_model = 0) or floating-base model (1)"}[kind]
     return FmuSpec(name, title, params, inputs, outputs, 0, init, step, output)

@@ -41,6 +41,45 @@ def _plane_vars(name, axes, description, unit, start=0.0):
     return [Variable(f"{name}_{a}", start, unit, f"{description}, world {a}") for a in axes]
 
 
+def measured_inputs(n: int, q0) -> list[Variable]:
+    """A controller's measured inputs theta[k] (start values: the arm's initial configuration q0, away from the
+    straight-arm singularity), theta_dot[k] and f_meas."""
+    return ([Variable(f"theta[{k}]", float(q0[k - 1]), "rad", f"measured joint angle, joint {k}")
+             for k in range(1, n + 1)]
+            + _joint_vars("theta_dot", n, "measured joint velocity", "rad/s")
+            + [Variable("f_meas", 0.0, "N", "measured normal contact force")])
+
+
+def reference_vars() -> list[Variable]:
+    """x_des, v_des, a_des, f_des: the planar reference (the trajectory's outputs, the controllers' inputs)."""
+    return [Variable("x_des", 0.0, "m", "desired arc length along the surface from the start point"),
+            Variable("v_des", 0.0, "m/s", "desired tangential velocity"),
+            Variable("a_des", 0.0, "m/s2", "desired tangential acceleration"),
+            Variable("f_des", 0.0, "N", "desired normal contact force")]
+
+
+def planar_law_outputs(n: int) -> list[Variable]:
+    """The planar laws' outputs tau[k], cond_mobility, cond_coupling, kinetic_energy, x, v, force_error (the
+    damping and F_B outputs follow, described by each spec)."""
+    return (_joint_vars("tau", n, "joint torque command", "N.m")
+            + [Variable("cond_mobility", 1.0, "1", "condition number of the mobility tensor J M^-1 J^T"),
+               Variable("cond_coupling", 1.0, "1", "condition number of M_Al M_Al^T"),
+               Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm (model)"),
+               Variable("x", 0.0, "m", "measured arc length along the surface"),
+               Variable("v", 0.0, "m/s", "measured tangential velocity"),
+               Variable("force_error", 0.0, "N", "f_des - f_meas")])
+
+
+def algebraic_functions(prefix: str, u, p, t, y) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """init, step, output (CasADi names ``<prefix>_init``, ``_step``, ``_output``) of an FMU without states whose
+    outputs are ``y(u, p, t)`` (controllers, references)."""
+    x, h = ca.SX.sym("x", 0), ca.SX.sym("h")
+    init = ca.Function(f"{prefix}_init", [p], [ca.DM.zeros(0)], ["p"], ["x0"])
+    step = ca.Function(f"{prefix}_step", [x, u, p, t, h], [x], ["x", "u", "p", "t", "h"], ["x_next"])
+    output = ca.Function(f"{prefix}_output", [x, u, p, t], [y], ["x", "u", "p", "t"], ["y"])
+    return init, step, output
+
+
 def state_parameters(n: int, q0) -> list[Variable]:
     """The plant FMU's initial state and integrator parameters (after the model's): theta0, theta_dot0, substep."""
     params = [Variable(f"theta0[{k}]", float(q0[k - 1]), "rad", f"initial joint angle, joint {k}",
@@ -122,40 +161,21 @@ def controller_spec(kind: str, plant: PlantSystem | None = None, model_identifie
     n, axes = plant.n, ["xyz"[a] for a in plant.desc.plane]
     params = _param_vars(ctrl.params, CONTROLLER_TUNABLE) + _param_vars(plant.arm.layout.parameters)
     q0 = plant.desc.q0 if plant.desc.q0 is not None else np.zeros(n)
-    # start values of theta: the arm's initial configuration, away from the straight-arm singularity
-    inputs = ([Variable(f"theta[{k}]", float(q0[k - 1]), "rad", f"measured joint angle, joint {k}")
-               for k in range(1, n + 1)]
-              + _joint_vars("theta_dot", n, "measured joint velocity", "rad/s")
-              + [Variable("f_meas", 0.0, "N", "measured normal contact force"),
-                 Variable("x_des", 0.0, "m", "desired arc length along the surface from the start point"),
-                 Variable("v_des", 0.0, "m/s", "desired tangential velocity"),
-                 Variable("a_des", 0.0, "m/s2", "desired tangential acceleration"),
-                 Variable("f_des", 0.0, "N", "desired normal contact force")]
+    inputs = (measured_inputs(n, q0) + reference_vars()
               + _plane_vars("base_force", axes, "measured force of the base on link 1 (for the delayed F_B)", "N"))
-    outputs = (_joint_vars("tau", n, "joint torque command", "N.m")
-               + [Variable("cond_mobility", 1.0, "1", "condition number of the mobility tensor J M^-1 J^T"),
-                  Variable("cond_coupling", 1.0, "1", "condition number of M_Al M_Al^T"),
-                  Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm (model)"),
-                  Variable("x", 0.0, "m", "measured arc length along the surface"),
-                  Variable("v", 0.0, "m/s", "measured tangential velocity"),
-                  Variable("force_error", 0.0, "N", "f_des - f_meas"),
-                  Variable("damping_active", 0.0, "1", "1 when a damped (singularity-robust) inverse acts, "
+    outputs = (planar_law_outputs(n)
+               + [Variable("damping_active", 0.0, "1", "1 when a damped (singularity-robust) inverse acts, "
                            "i.e. an inverted 2x2 matrix has eigenvalue ratio < damping.threshold; else 0"),
                   Variable("damping_factor", 0.0, "1", "1 - (s / damping.threshold)^2 of the most damped "
                            "inverse (s its eigenvalue ratio): 0 undamped .. 1 singular")]
                + _plane_vars("F_B", axes, "base constraint force used by the law (zero for OS-C)", "N"))
     nc = len(ctrl.params)
-    x = ca.SX.sym("x", 0)
-    u = ca.SX.sym("u", len(inputs))
-    p = ca.SX.sym("p", len(params))
-    t, h = ca.SX.sym("t"), ca.SX.sym("h")
+    u, p, t = ca.SX.sym("u", len(inputs)), ca.SX.sym("p", len(params)), ca.SX.sym("t")
     args = [u[:n], u[n:2 * n], u[2 * n], u[2 * n + 1], u[2 * n + 2], u[2 * n + 3], u[2 * n + 4], u[2 * n + 5:],
             p[:nc], p[nc:]]
     y = ca.vertcat(*law(*args))
     name = model_identifier or f"rnsfmu_{kind}_controller"
-    init = ca.Function(f"{kind}_init", [p], [ca.DM.zeros(0)], ["p"], ["x0"])
-    step = ca.Function(f"{kind}_step", [x, u, p, t, h], [x], ["x", "u", "p", "t", "h"], ["x_next"])
-    output = ca.Function(f"{kind}_output", [x, u, p, t], [y], ["x", "u", "p", "t"], ["y"])
+    init, step, output = algebraic_functions(kind, u, p, t, y)
     title = {"rns": "Reaction null-space motion/force controller RNS-C (Nenchev, Okawa, Sone 2015, (32)-(33))",
              "os": "Operational-space motion/force controller OS-C ((5)-(6))"}[kind]
     # Model Exchange: an algebraic block (no states; the outputs are functions of the inputs)
@@ -170,15 +190,9 @@ def trajectory_spec(n_waypoints: int = 3, model_identifier="rnsfmu_trajectory") 
     from ..controller.trajectory import build_trajectory, trajectory_parameters
     traj = build_trajectory(n_waypoints)
     params = _param_vars(trajectory_parameters(n_waypoints))
-    outputs = [Variable("x_des", 0.0, "m", "desired arc length along the surface from the start point"),
-               Variable("v_des", 0.0, "m/s", "desired tangential velocity"),
-               Variable("a_des", 0.0, "m/s2", "desired tangential acceleration"),
-               Variable("f_des", 0.0, "N", "desired normal contact force")]
-    x, u = ca.SX.sym("x", 0), ca.SX.sym("u", 0)
-    p, t, h = ca.SX.sym("p", len(params)), ca.SX.sym("t"), ca.SX.sym("h")
-    init = ca.Function("traj_init", [p], [ca.DM.zeros(0)], ["p"], ["x0"])
-    step = ca.Function("traj_step", [x, u, p, t, h], [x], ["x", "u", "p", "t", "h"], ["x_next"])
-    output = ca.Function("traj_output", [x, u, p, t], [ca.vertcat(*traj(t, p))], ["x", "u", "p", "t"], ["y"])
+    outputs = reference_vars()
+    u, p, t = ca.SX.sym("u", 0), ca.SX.sym("p", len(params)), ca.SX.sym("t")
+    init, step, output = algebraic_functions("traj", u, p, t, ca.vertcat(*traj(t, p)))
     return FmuSpec(model_identifier, f"Reference of the studies: quintic arc-angle splines through {n_waypoints} "
                    "waypoints and a quintic force ramp", params, [], outputs, 0, init, step, output,
                    model_exchange=True, extra={"icon": icon_data("trajectory")})

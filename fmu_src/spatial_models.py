@@ -23,7 +23,8 @@ from ..controller.path import N_SEGMENTS, OUTPUTS as PATH_OUTPUTS, build_path, p
 from ..controller.spatial_task import SpatialTaskController
 from ..plant.description import ArmDescription
 from ..plant.table import TablePlant
-from .models import _joint_vars, _param_vars, plant_init, plant_model_exchange, state_parameters
+from .models import (_joint_vars, _param_vars, algebraic_functions, measured_inputs, plant_init,
+                     plant_model_exchange, state_parameters)
 from .docs import icon_data
 from .spec import FmuSpec, Variable
 
@@ -91,10 +92,7 @@ def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: s
     n = desc.n
     params = _param_vars(ctrl.params, CONTROLLER_TUNABLE) + _param_vars(ctrl.arm.layout.parameters)
     q0 = desc.q0 if desc.q0 is not None else np.zeros(n)
-    inputs = ([Variable(f"theta[{k}]", float(q0[k - 1]), "rad", f"measured joint angle, joint {k}")
-               for k in range(1, n + 1)]
-              + _joint_vars("theta_dot", n, "measured joint velocity", "rad/s")
-              + [Variable("f_meas", 0.0, "N", "measured normal contact force")]
+    inputs = (measured_inputs(n, q0)
               + _xyz("p_des", "desired TCP position", "m") + _xyz("v_des", "desired TCP velocity", "m/s")
               + _xyz("a_des", "desired TCP acceleration", "m/s2")
               + [Variable("f_des", 0.0, "N", "desired normal contact force")]
@@ -112,15 +110,12 @@ def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: s
                + _xyz("F_B_force", "base constraint force used by the law (zero for OS-C)", "N")
                + _xyz("F_B_moment", "base constraint moment used by the law (zero for OS-C)", "N.m"))
     nc = len(ctrl.params)
-    x, u, p = ca.SX.sym("x", 0), ca.SX.sym("u", len(inputs)), ca.SX.sym("p", len(params))
-    t, h = ca.SX.sym("t"), ca.SX.sym("h")
+    u, p, t = ca.SX.sym("u", len(inputs)), ca.SX.sym("p", len(params)), ca.SX.sym("t")
     i = 2 * n
     args = [u[:n], u[n:i], u[i], u[i + 1:i + 4], u[i + 4:i + 7], u[i + 7:i + 10], u[i + 10], u[i + 11:i + 17],
             p[:nc], p[nc:]]
     y = ca.vertcat(*law(*args))
-    init = ca.Function(f"{kind}_init", [p], [ca.DM.zeros(0)], ["p"], ["x0"])
-    step = ca.Function(f"{kind}_step", [x, u, p, t, h], [x], ["x", "u", "p", "t", "h"], ["x_next"])
-    output = ca.Function(f"{kind}_output", [x, u, p, t], [y], ["x", "u", "p", "t"], ["y"])
+    init, step, output = algebraic_functions(kind, u, p, t, y)
     title = {"rns": "Reaction null-space motion/force controller RNS-C (Nenchev, Okawa, Sone 2015, (32)-(33))",
              "os": "Operational-space motion/force controller OS-C ((5)-(6))"}[kind]
     return FmuSpec(model_identifier, f"{title}, 6-D pose task with force along the plane's normal; "
@@ -136,11 +131,8 @@ def path_spec(n_segments: int = N_SEGMENTS, model_identifier="rnsfmu_path") -> F
                + _xyz("a_des", "desired TCP acceleration", "m/s2")
                + [Variable("f_des", 0.0, "N", "desired normal contact force")])
     assert PATH_OUTPUTS == ["p_des", "v_des", "a_des", "f_des"]
-    x, u = ca.SX.sym("x", 0), ca.SX.sym("u", 0)
-    p, t, h = ca.SX.sym("p", len(params)), ca.SX.sym("t"), ca.SX.sym("h")
-    init = ca.Function("path_init", [p], [ca.DM.zeros(0)], ["p"], ["x0"])
-    step = ca.Function("path_step", [x, u, p, t, h], [x], ["x", "u", "p", "t", "h"], ["x_next"])
-    output = ca.Function("path_output", [x, u, p, t], [ca.vertcat(*path(t, p))], ["x", "u", "p", "t"], ["y"])
+    u, p, t = ca.SX.sym("u", 0), ca.SX.sym("p", len(params)), ca.SX.sym("t")
+    init, step, output = algebraic_functions("path", u, p, t, ca.vertcat(*path(t, p)))
     return FmuSpec(model_identifier, f"Reference of the spatial studies: {n_segments} path segments (lines, arcs, "
                    "pauses) in a plane with quintic timing, and a quintic force ramp", params, [], outputs, 0,
                    init, step, output, model_exchange=True, extra={"icon": icon_data("path")})
