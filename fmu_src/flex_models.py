@@ -20,8 +20,8 @@ import numpy as np
 from ..controller.flex import FlexController
 from ..plant import paper_arm
 from ..plant.flexbase import FlexBasePlant
-from .models import (CONTROLLER_TUNABLE, _joint_vars, _param_vars, _plane_vars, algebraic_functions, measured_inputs,
-                     planar_law_outputs, reference_vars, state_parameters, trajectory_spec)
+from .models import (CONTROLLER_TUNABLE, _joint_vars, _param_vars, _plane_vars, algebraic_functions, build_specs,
+                     measured_inputs, planar_law_outputs, reference_vars, state_parameters, trajectory_spec)
 from .spec import FmuSpec, Variable
 
 FLEX_TUNABLE = CONTROLLER_TUNABLE + ("base_model", "k_bd", "base_damping_target", "bd_mode")
@@ -106,10 +106,4 @@ def flex_specs() -> list[FmuSpec]:
 
 
 def build_flex(out_dir, progress=None) -> dict[str, Path]:
-    from .builder import build_fmu
-    out = {}
-    for spec in flex_specs():
-        if progress:
-            progress(spec.model_identifier)
-        out[spec.model_identifier] = build_fmu(spec, out_dir)
-    return out
+    return build_specs(flex_specs(), out_dir, progress)

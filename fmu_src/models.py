@@ -204,12 +204,18 @@ def all_specs() -> list[FmuSpec]:
     return [plant_spec(plant), controller_spec("rns", plant), controller_spec("os", plant), trajectory_spec()]
 
 
-def build_all(out_dir, progress=None) -> dict[str, Path]:
-    """Build every FMU into ``out_dir`` (skipping those whose inputs did not change)."""
+def build_specs(specs: list[FmuSpec], out_dir, progress=None) -> dict[str, Path]:
+    """Build ``specs`` into ``out_dir`` (skipping those whose inputs did not change): model identifier -> .fmu;
+    ``progress(model_identifier)`` before each one."""
     from .builder import build_fmu
     out = {}
-    for spec in all_specs():
+    for spec in specs:
         if progress:
             progress(spec.model_identifier)
         out[spec.model_identifier] = build_fmu(spec, out_dir)
     return out
+
+
+def build_all(out_dir, progress=None) -> dict[str, Path]:
+    """Build every FMU into ``out_dir`` (skipping those whose inputs did not change)."""
+    return build_specs(all_specs(), out_dir, progress)

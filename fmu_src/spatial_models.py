@@ -23,7 +23,7 @@ from ..controller.path import N_SEGMENTS, OUTPUTS as PATH_OUTPUTS, build_path, p
 from ..controller.spatial_task import SpatialTaskController
 from ..plant.description import ArmDescription
 from ..plant.table import TablePlant
-from .models import (_joint_vars, _param_vars, algebraic_functions, measured_inputs, plant_init,
+from .models import (_joint_vars, _param_vars, algebraic_functions, build_specs, measured_inputs, plant_init,
                      plant_model_exchange, state_parameters)
 from .docs import icon_data
 from .spec import FmuSpec, Variable
@@ -148,10 +148,4 @@ def arm_specs(desc: ArmDescription, name: str | None = None) -> list[FmuSpec]:
 
 def build_arm(desc: ArmDescription, out_dir, name: str | None = None, progress=None) -> dict[str, Path]:
     """Build the FMUs of ``desc`` into ``out_dir`` (skipping those whose inputs did not change)."""
-    from .builder import build_fmu
-    out = {}
-    for spec in arm_specs(desc, name):
-        if progress:
-            progress(spec.model_identifier)
-        out[spec.model_identifier] = build_fmu(spec, out_dir)
-    return out
+    return build_specs(arm_specs(desc, name), out_dir, progress)
