@@ -9,6 +9,7 @@
                               <id>_adjoint.c/.h (reverse mode), the standard FMI 3.0 headers
                               (fmi3/, shipped with rnsfmu), buildDescription.xml
     documentation/index.html  the FMI 2.0 FMU's page with the FMI 3.0 names in front
+    terminalsAndIcons/icon.png  the FMI 2.0 FMU's model.png (when the spec has an icon)
     binaries/x86_64-linux/<id>.so, x86_64-windows/<id>.dll, x86_64-darwin/<id>.dylib and
     aarch64-darwin/<id>.dylib (the builder's platforms linux64, win64, darwin64; the macOS
                               file is the universal x86_64 + arm64 one, in both folders)
@@ -154,6 +155,9 @@ def _build_locked(spec, table, out_dir: Path, mid: str, keys: dict, opt_level: s
         for f in sorted(src.iterdir()):
             z.write(f, f"sources/{f.name}")
         z.write(docdir / "index.html", "documentation/index.html")
+        icon = (spec.extra or {}).get("icon")
+        if icon:   # FMI 3.0 section 2.5.1: the icon is terminalsAndIcons/icon.png (FMI 2.0: model.png)
+            z.writestr("terminalsAndIcons/icon.png", docs.icon_png(icon))
     os.replace(tmp_fmu, fmu)
     stamp.write_text(builder.combined_key(keys) + "\n" + "".join(f"{p} {k}\n" for p, k in sorted(keys.items())))
     return fmu

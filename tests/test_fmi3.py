@@ -167,6 +167,11 @@ def test_schema_and_checks(fmus3):
         assert cs.get("hasEventMode") == "false" and cs.get("canGetAndSetFMUState") == "true"
         assert f"binaries/x86_64-linux/{mid}.so" in names
         assert {"sources/fmi3Functions.h", "sources/buildDescription.xml", "documentation/index.html"} <= names
+        f2 = ROOT / "build" / "fmus" / f"{mid}.fmu"
+        if f2.is_file():
+            with zipfile.ZipFile(f2) as z2, zipfile.ZipFile(fmus3[mid]) as z3:
+                if "model.png" in z2.namelist():    # the icon, where FMI 3.0 keeps it
+                    assert z3.read("terminalsAndIcons/icon.png") == z2.read("model.png")
     md = fmpy.read_model_description(str(fmus3["rnsfmu_plant"]))
     v = {x.name: x for x in md.modelVariables}
     for name, causality in (("theta", "output"), ("theta_dot", "output"), ("tau", "input"),
