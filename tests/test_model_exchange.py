@@ -20,6 +20,7 @@ from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2EventInfo, fmi2Real, fmi2ValueReference)
 from fmpy.logging import addLoggerProxy
 from fmpy.validation import validate_fmu
+from test_fmu_wrapper import _SINKS, _log
 
 IDS = ["rnsfmu_plant", "rnsfmu_rns_controller", "rnsfmu_os_controller", "rnsfmu_trajectory"]
 STEP = 1e-3
@@ -27,23 +28,28 @@ T_END = 1.0
 FMI2_ERROR = 3
 
 # fmpy's logger proxy (it formats the variadic message) keeps ONE process-wide pointer to the last logger given to
-# addLoggerProxy: every Me gets fresh callbacks (kept alive here) and messages are routed by instance name.
+# addLoggerProxy, for every callback structure it proxies. The test modules share one router, test_fmu_wrapper's
+# _log (messages by instance name into its _SINKS): every Me gets fresh callbacks with it (registering a structure
+# twice would make the proxy call itself), and the module leaves the proxy pointed at it (fmpy's simulate_fmu,
+# called here, points it at a logger of its own that dies with the call).
 _KEEP = []
-_SINKS: dict[str, list] = {}
-
-
-def _log(env, name, status, category, message):
-    _SINKS.setdefault(name.decode(), []).append((status, message.decode(errors="replace")))
 
 
 def _callbacks():
     cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(_log)
+    fn = fmi2CallbackLoggerTYPE(_log)
+    cb.logger = fn
     cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
     addLoggerProxy(ctypes.byref(cb))
-    _KEEP.append(cb)
+    _KEEP.append((cb, fn))
     return cb
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _proxy_left_live():
+    yield
+    _callbacks()
 
 
 class Me:
@@ -123,7 +129,7 @@ class Me:
         assert self.call("fmi2EnterContinuousTimeMode") == 0, self.log
 
     def errors(self):
-        return [m for s, m in self.log if s == FMI2_ERROR]
+        return [m for s, _, m in self.log if s == FMI2_ERROR]
 
     def free(self):
         self.lib.fmi2FreeInstance.argtypes = [ctypes.c_void_p]
