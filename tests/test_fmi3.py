@@ -218,12 +218,13 @@ def test_exports_only_fmi3(fmus3, tmp_path):
 
 # ---------------------------------------------------------------------------------------- FMI 3.0 == FMI 2.0
 
-def test_study_equals_fmi2(fmus, fmus3, tmp_path, record):
-    """study1-rns: every signal of the FMI 3.0 run equals the FMI 2.0 run (project runner) to 1e-12."""
+@pytest.mark.parametrize("name", ["study1-rns", "study1-os"])
+def test_study_equals_fmi2(fmus, fmus3, tmp_path, record, name):
+    """study1-rns, study1-os: every signal of the FMI 3.0 run equals the FMI 2.0 run (project runner) to 1e-12."""
     from rnsfmu.engines import run_ssp
     from rnsfmu.scenarios import load_scenario
-    raw = run_ssp(load_scenario("study1-rns")).raw
-    got = run_fmi3(fmus3, tmp_path)
+    raw = run_ssp(load_scenario(name)).raw
+    got = run_fmi3(fmus3, tmp_path, name)
     idx = {c: i for i, c in enumerate(raw.columns)}
     assert set(got) == set(raw.columns)
     worst = 0.0
@@ -231,7 +232,7 @@ def test_study_equals_fmi2(fmus, fmus3, tmp_path, record):
         ref = raw.data[:, idx[col]]
         assert len(x) == len(ref)
         worst = max(worst, float(np.max(np.abs(x - ref)) / max(1.0, float(np.max(np.abs(ref))))))
-    record("FMI 3.0 vs FMI 2.0, study1-rns", {"max relative difference": worst, "rows": len(ref)})
+    record(f"FMI 3.0 vs FMI 2.0, {name}", {"max relative difference": worst, "rows": len(ref)})
     assert worst <= 1e-12
     theta = got["plant.theta[1]"]
     assert np.ptp(theta) > 1e-2            # the arm moves: the comparison is not of constants
@@ -489,6 +490,12 @@ def test_simulate_fmu_equals_fmi2(fmus, fmus3, toy3):
         for name in r2.dtype.names:
             assert np.array_equal(r2[name], r3[name]), name
         assert np.ptp(r3[r3.dtype.names[1]]) > 1e-3
+    # the trajectory as an algebraic Model Exchange block gives the same outputs
+    me = fmpy.simulate_fmu(str(fmus3["rnsfmu_trajectory"]), fmi_type="ModelExchange", stop_time=2.0,
+                           output_interval=0.01)
+    cs = fmpy.simulate_fmu(str(fmus3["rnsfmu_trajectory"]), stop_time=2.0, output_interval=0.01)
+    for name in cs.dtype.names:
+        assert np.allclose(me[name], cs[name], rtol=0, atol=1e-12), name
 
 
 def test_enumeration_and_types(toy3, tmp_path):
