@@ -22,7 +22,6 @@ import casadi as ca
 import numpy as np
 
 from .metrics import Table, _at, compute_metrics as planar_metrics, record_columns
-from .progress import Progress
 
 FLEX_PLANT_KEYS = ("base.stiffness", "base.damping")
 FLEX_COLUMNS = ["base_x", "base_z", "base_v_x", "base_v_z", "spring_force_x", "spring_force_z", "base_energy",
@@ -119,7 +118,7 @@ def sample_function(kind: str, n_substeps: int, n_waypoints: int) -> ca.Function
     (row, x_next, tau, tau_cmd), ``row`` = ``flex_columns`` without t; ``pm`` the controller's arm model (the
     scenario's ``p``: the plant's arm unless ``model.NAME`` overrides it)."""
     from .controller.trajectory import build_trajectory
-    from .refsim import nullspace_function
+    from .refsim import hold_and_step, nullspace_function, planar_row
     plant = flex_plant()
     n, arm = plant.n, plant.arm
     F = plant.functions()
@@ -138,15 +137,8 @@ def sample_function(kind: str, n_substeps: int, n_waypoints: int) -> ca.Function
                     "base_force": out["spring_force"], "base_pos": out["base_pos"], "base_vel": out["base_vel"],
                     "c": c, "p": pm})
     tau_cmd = co["tau"]
-    tau = ca.if_else(use_prev > 0.5, tau_cmd_prev, tau_cmd)
-    x_next = x
-    for _ in range(int(n_substeps)):
-        x_next = F["rk4"](x_next, tau, q, h)
-    nJ, nA, nM = null(out["theta"], out["theta_dot"], p)
-    row = ca.vertcat(out["theta"], out["theta_dot"], out["ee_pos"], out["f_normal"], out["base_force"], tau, tau_cmd,
-                     co["cond_mobility"], co["cond_coupling"], co["kinetic_energy"], co["x"], co["v"],
-                     co["force_error"], co["F_B"], ref["x_des"], ref["v_des"], ref["a_des"], ref["f_des"],
-                     ca.norm_2(out["theta_dot"]), nJ, nA, nM, out["base_pos"], out["base_vel"], out["spring_force"],
+    tau, x_next = hold_and_step(F["rk4"], x, tau_cmd, tau_cmd_prev, use_prev, q, h, n_substeps)
+    row = ca.vertcat(*planar_row(out, co, ref, tau, null, p), out["base_pos"], out["base_vel"], out["spring_force"],
                      out["base_energy"], out["f_contact"])
     names = ["x", "tau_prev", "tau_cmd_prev", "use_previous", "t", "q", "c", "w", "h", "pm"]
     return ca.Function("flex_sample", [x, tau_prev, tau_cmd_prev, use_prev, t, q, c, w, h, pm],
@@ -154,36 +146,19 @@ def sample_function(kind: str, n_substeps: int, n_waypoints: int) -> ca.Function
 
 
 def simulate(scenario, delay: bool | None = None, progress: bool = True, label: str | None = None) -> Table:
-    """Run a flex scenario (``refsim.simulate``'s rules, ``UnstableRun`` included)."""
-    from .refsim import UnstableRun, _instability
+    """Run a flex scenario (``refsim.simulate``'s rules, ``UnstableRun`` included; ``refsim.sample_loop``)."""
+    from .refsim import sample_loop
     s = scenario
     delay = s.delay if delay is None else bool(delay)
     n = len(s.theta0)
     fn = sample_function(s.controller, s.n_substeps, s.n_waypoints)
-    columns = flex_columns(n)
-    N, T = s.n_samples, s.sampling_period
-    h = T / s.n_substeps
-    data = np.full((N + 1, len(columns)), np.nan)
-    x = ca.DM(flex_x0(s))
-    tau_prev, tau_cmd_prev = ca.DM.zeros(n), ca.DM.zeros(n)
+    h = s.sampling_period / s.n_substeps
     q, c, w = ca.DM(np.asarray(s.q)), ca.DM(np.asarray(s.c)), ca.DM(np.asarray(s.w))
     pm = ca.DM(np.asarray(s.p))
-    i_qd = slice(1 + n, 1 + 2 * n)
-    i_cmd = columns.index("tau_cmd[1]")
-    with Progress(N + 1, label=label or s.name, enabled=progress) as bar:
-        for k in range(N + 1):
-            t = k * T
-            use_prev = 1.0 if (delay and k > 0) else 0.0
-            row, x_next, tau, tau_cmd = fn(x, tau_prev, tau_cmd_prev, use_prev, t, q, c, w, h, pm)
-            data[k, 0] = t
-            data[k, 1:] = np.asarray(row).ravel()
-            reason = _instability(data[k], columns, i_qd, i_cmd, n, np.asarray(x_next).ravel() if k < N else None)
-            if reason is not None:
-                raise UnstableRun(f"{s.name}: unstable run at t = {t:.4f} s: {reason}", t, reason,
-                                  Table(columns, data[:k + 1].copy()))
-            x, tau_prev, tau_cmd_prev = x_next, tau, tau_cmd
-            bar.update(k + 1)
-    return Table(columns, data)
+    return sample_loop(s, flex_columns(n), n, delay, ca.DM(flex_x0(s)),
+                       lambda x, tau_prev, tau_cmd_prev, use_prev, t: fn(x, tau_prev, tau_cmd_prev, use_prev, t,
+                                                                          q, c, w, h, pm),
+                       progress=progress, label=label)
 
 
 # ------------------------------------------------------------------ figures

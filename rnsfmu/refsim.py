@@ -29,7 +29,8 @@ the null-space velocity norms |(I - J^+ J) theta_dot| (``nullspace_J``) and
 OS-C's null-space velocity in the kinetic-energy metric |(I - J_M# J) theta_dot|_M (``nullspace_JM``).
 
 Steps 1-5 are ONE casadi Function (``sample_function``) of (x_k, tau_{k-1}, tau_cmd_{k-1},
-use_previous, t_k, q, c, w), the substeps unrolled, so Python loops N + 1 times.
+use_previous, t_k, q, c, w), the substeps unrolled, so Python loops N + 1 times (``sample_loop``, the loop of the
+spatial and flexible-base reference simulations too).
 
 A run is unstable when a row or the next state holds NaN/Inf, |theta_dot| (2-norm) exceeds
 1e3 rad/s or max|tau_cmd| exceeds 1e7 N m: ``UnstableRun`` is raised, naming the time and the
@@ -115,18 +116,31 @@ def sample_function(kind: str, n_substeps: int, n_waypoints: int, arm_name: str 
            "base_force": out["base_force"], "c": c, "p": p}
     co = ctrl.call(cin)
     tau_cmd = co["tau"]
-    tau = ca.if_else(use_prev > 0.5, tau_cmd_prev, tau_cmd)
-    x_next = x
-    for _ in range(int(n_substeps)):
-        x_next = F["rk4"](x_next, tau, q, h)
-    nJ, nA, nM = null(out["theta"], out["theta_dot"], p)
-    row = ca.vertcat(out["theta"], out["theta_dot"], out["ee_pos"], out["f_normal"], out["base_force"], tau, tau_cmd,
-                     co["cond_mobility"], co["cond_coupling"], co["kinetic_energy"], co["x"], co["v"],
-                     co["force_error"], co["F_B"], ref["x_des"], ref["v_des"], ref["a_des"], ref["f_des"],
-                     ca.norm_2(out["theta_dot"]), nJ, nA, nM)
+    tau, x_next = hold_and_step(F["rk4"], x, tau_cmd, tau_cmd_prev, use_prev, q, h, n_substeps)
+    row = ca.vertcat(*planar_row(out, co, ref, tau, null, p))
     names = ["x", "tau_prev", "tau_cmd_prev", "use_previous", "t", "q", "c", "w", "h"]
     return ca.Function("sample", [x, tau_prev, tau_cmd_prev, use_prev, t, q, c, w, h],
                        [row, x_next, tau, tau_cmd], names, ["row", "x_next", "tau", "tau_cmd"])
+
+
+def hold_and_step(rk4: ca.Function, x, tau_cmd, tau_cmd_prev, use_prev, q, h, n_substeps: int):
+    """Steps 4 and 5 of the module docstring (SX or MX): (tau_k, x_{k+1}), tau_k = tau_cmd_prev when
+    ``use_prev`` > 0.5 (the one-sample delay) else tau_cmd, x_{k+1} after ``n_substeps`` RK4 steps of ``h``."""
+    tau = ca.if_else(use_prev > 0.5, tau_cmd_prev, tau_cmd)
+    x_next = x
+    for _ in range(int(n_substeps)):
+        x_next = rk4(x_next, tau, q, h)
+    return tau, x_next
+
+
+def planar_row(out: dict, co: dict, ref: dict, tau, null: ca.Function, p) -> list:
+    """The pieces of a planar row (``record_columns`` after t) from the plant's outputs ``out``, the controller's
+    ``co``, the trajectory's ``ref``, the applied torque and ``nullspace_function`` at the plant's arm ``p``."""
+    nJ, nA, nM = null(out["theta"], out["theta_dot"], p)
+    return [out["theta"], out["theta_dot"], out["ee_pos"], out["f_normal"], out["base_force"], tau, co["tau"],
+            co["cond_mobility"], co["cond_coupling"], co["kinetic_energy"], co["x"], co["v"],
+            co["force_error"], co["F_B"], ref["x_des"], ref["v_des"], ref["a_des"], ref["f_des"],
+            ca.norm_2(out["theta_dot"]), nJ, nA, nM]
 
 
 def simulate(scenario: Scenario, delay: bool | None = None, progress: bool = True, label: str | None = None) -> Table:
@@ -144,29 +158,53 @@ def simulate(scenario: Scenario, delay: bool | None = None, progress: bool = Tru
     n = plant.n
     fn = sample_function(s.controller, s.n_substeps, s.n_waypoints, s.arm)
     columns = record_columns(n, [("xyz"[i]) for i in plant.desc.plane])
-    N = s.n_samples
-    T = s.sampling_period
-    h = T / s.n_substeps           # equal substeps, as the FMU wrapper takes them (= substep within 1e-9)
+    h = s.sampling_period / s.n_substeps   # equal substeps, as the FMU wrapper takes them (= substep within 1e-9)
+    q, c, w = ca.DM(np.asarray(s.q)), ca.DM(np.asarray(s.c)), ca.DM(np.asarray(s.w))
+    return sample_loop(s, columns, n, delay, ca.DM(np.asarray(s.x0)),
+                       lambda x, tau_prev, tau_cmd_prev, use_prev, t: fn(x, tau_prev, tau_cmd_prev, use_prev, t,
+                                                                          q, c, w, h),
+                       progress=progress, label=label)
+
+
+def sample_loop(s, columns: list[str], n: int, delay: bool, x0, sample, record=None, finish=None,
+                progress: bool = True, label: str | None = None) -> Table:
+    """The sampling loop of every reference simulation (planar, spatial, flexible base): the module docstring's
+    time grid, zero-order hold and delay rule, N + 1 rows of ``columns``.
+
+    ``sample(x, tau_prev, tau_cmd_prev, use_previous, t) -> (row, x_next, tau, tau_cmd)``: one sample interval
+    (a family's ``sample_function`` with its scenario arguments bound); ``x0`` the plant state at t_0.
+    ``record(data_k, row)`` writes the row into ``data_k`` (the table's row k, t already set; default: the
+    columns after t); ``finish(data)`` completes the rows in place (the partial ones of an unstable run too).
+    Raises ``UnstableRun`` (with the partial table) when the run diverges.
+    """
+    N, T = s.n_samples, s.sampling_period
     data = np.full((N + 1, len(columns)), np.nan)
-    x = ca.DM(np.asarray(s.x0))
+    x = x0
     tau_prev = ca.DM.zeros(n)          # the torque applied over [t_{k-1}, t_k]; zero before t_0
     tau_cmd_prev = ca.DM.zeros(n)
-    q, c, w = ca.DM(np.asarray(s.q)), ca.DM(np.asarray(s.c)), ca.DM(np.asarray(s.w))
     i_qd = slice(1 + n, 1 + 2 * n)
     i_cmd = columns.index("tau_cmd[1]")
     with Progress(N + 1, label=label or s.name, enabled=progress) as bar:
         for k in range(N + 1):
             t = k * T
             use_prev = 1.0 if (delay and k > 0) else 0.0
-            row, x_next, tau, tau_cmd = fn(x, tau_prev, tau_cmd_prev, use_prev, t, q, c, w, h)
+            row, x_next, tau, tau_cmd = sample(x, tau_prev, tau_cmd_prev, use_prev, t)
             data[k, 0] = t
-            data[k, 1:] = np.asarray(row).ravel()
+            if record is None:
+                data[k, 1:] = np.asarray(row).ravel()
+            else:
+                record(data[k], row)
             reason = _instability(data[k], columns, i_qd, i_cmd, n, np.asarray(x_next).ravel() if k < N else None)
             if reason is not None:
-                table = Table(columns, data[:k + 1].copy())
-                raise UnstableRun(f"{s.name}: unstable run at t = {t:.4f} s: {reason}", t, reason, table)
+                part = data[:k + 1].copy()
+                if finish is not None:
+                    finish(part)
+                raise UnstableRun(f"{s.name}: unstable run at t = {t:.4f} s: {reason}", t, reason,
+                                  Table(columns, part))
             x, tau_prev, tau_cmd_prev = x_next, tau, tau_cmd
             bar.update(k + 1)
+    if finish is not None:
+        finish(data)
     return Table(columns, data)
 
 

@@ -21,7 +21,6 @@ import numpy as np
 
 from .controller.path import build_path, segment_ends
 from .metrics import Table
-from .progress import Progress
 from .spatial_scenarios import table_plant, task_controller
 
 XYZ = "xyz"
@@ -40,6 +39,7 @@ def record_columns(n: int) -> list[str]:
 def sample_function(arm: str, kind: str, n_substeps: int, n_segments: int) -> ca.Function:
     """(x, tau_prev, tau_cmd_prev, use_previous, t, q, c, w, p, h) -> (row, x_next, tau, tau_cmd); row without
     t, qd_norm and cond_position (added afterwards from the whole run)."""
+    from .refsim import hold_and_step
     plant = table_plant(arm)
     n = plant.n
     F = plant.functions()
@@ -56,10 +56,7 @@ def sample_function(arm: str, kind: str, n_substeps: int, n_segments: int) -> ca
                    "p_des": ref["p_des"], "v_des": ref["v_des"], "a_des": ref["a_des"], "f_des": ref["f_des"],
                    "base_wrench": base, "c": c, "p": p})
     tau_cmd = co["tau"]
-    tau = ca.if_else(use_prev > 0.5, tau_cmd_prev, tau_cmd)
-    x_next = x
-    for _ in range(int(n_substeps)):
-        x_next = F["rk4"](x_next, tau, q, h)
+    tau, x_next = hold_and_step(F["rk4"], x, tau_cmd, tau_cmd_prev, use_prev, q, h, n_substeps)
     row = ca.vertcat(out["theta"], out["theta_dot"], out["ee_pos"], out["f_normal"], base, tau, tau_cmd,
                      co["saturated"], co["damping_active"], co["damping_factor"], co["cond_mobility"], co["kinetic_energy"], co["position_error"],
                      co["orientation_error"], co["force_error"], co["F_B"], ref["p_des"], ref["v_des"],
@@ -95,39 +92,27 @@ def add_derived(table_cols: list[str], data: np.ndarray, arm: str, p_arm) -> Non
 
 
 def simulate(s, delay: bool | None = None, progress: bool = True, label: str | None = None) -> Table:
-    """The reference run of the spatial scenario ``s`` (N + 1 rows); ``UnstableRun`` when it diverges."""
-    from .refsim import UnstableRun, _instability
+    """The reference run of the spatial scenario ``s`` (N + 1 rows; ``refsim.sample_loop``); ``UnstableRun`` when
+    it diverges."""
+    from .refsim import sample_loop
     delay = s.delay if delay is None else bool(delay)
     n = len(s.theta0)
     fn = sample_function(s.arm, s.controller, s.n_substeps, s.n_segments)
     columns = record_columns(n)
-    N, T = s.n_samples, s.sampling_period
-    h = T / s.n_substeps
+    h = s.sampling_period / s.n_substeps
     width = len(columns) - 3
-    data = np.full((N + 1, len(columns)), np.nan)
-    x = ca.DM(np.asarray(s.x0))
-    tau_prev, tau_cmd_prev = ca.DM.zeros(n), ca.DM.zeros(n)
     q, c, w, p = (ca.DM(np.asarray(v)) for v in (s.q, s.c, s.w, s.p))
     i_qd = slice(1 + n, 1 + 2 * n)
-    i_cmd = columns.index("tau_cmd[1]")
-    with Progress(N + 1, label=label or s.name, enabled=progress) as bar:
-        for k in range(N + 1):
-            t = k * T
-            use_prev = 1.0 if (delay and k > 0) else 0.0
-            row, x_next, tau, tau_cmd = fn(x, tau_prev, tau_cmd_prev, use_prev, t, q, c, w, p, h)
-            data[k, 0] = t
-            data[k, 1:1 + width] = np.asarray(row).ravel()
-            data[k, -2] = float(np.linalg.norm(data[k, i_qd]))
-            data[k, -1] = 0.0                       # cond_position: from the whole run below
-            reason = _instability(data[k], columns, i_qd, i_cmd, n, np.asarray(x_next).ravel() if k < N else None)
-            if reason is not None:
-                part = data[:k + 1].copy()
-                add_derived(columns, part, s.arm, s.q[:s.arm_np])
-                raise UnstableRun(f"{s.name}: unstable run at t = {t:.4f} s: {reason}", t, reason, Table(columns, part))
-            x, tau_prev, tau_cmd_prev = x_next, tau, tau_cmd
-            bar.update(k + 1)
-    add_derived(columns, data, s.arm, s.q[:s.arm_np])
-    return Table(columns, data)
+
+    def record(data_k, row):
+        data_k[1:1 + width] = np.asarray(row).ravel()
+        data_k[-2] = float(np.linalg.norm(data_k[i_qd]))
+        data_k[-1] = 0.0                       # cond_position: from the whole run (finish)
+
+    return sample_loop(s, columns, n, delay, ca.DM(np.asarray(s.x0)),
+                       lambda x, tau_prev, tau_cmd_prev, use_prev, t: fn(x, tau_prev, tau_cmd_prev, use_prev, t,
+                                                                          q, c, w, p, h),
+                       record, lambda data: add_derived(columns, data, s.arm, s.q[:s.arm_np]), progress, label)
 
 
 # --------------------------------------------------------------------------- figures (design Sec. 6)
