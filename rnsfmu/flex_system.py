@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 
 from . import planar_system
-from .ssp import sspxml
 from .ssp.sspxml import SSPError
 
 AXES = ("x", "z")
@@ -34,17 +33,9 @@ def connections(n: int) -> list[tuple[str, str, str, str]]:
 
 def build_flex_ssp(s, fmu_dir, out_dir) -> Path:
     """Pack ``<out_dir>/<scenario name>.ssp`` for the resolved flex scenario ``s``."""
-    fmu_dir = Path(fmu_dir)
-    fmus = {}
-    for comp, mid in fmu_identifiers(s.controller).items():
-        f = fmu_dir / f"{mid}.fmu"
-        if not f.is_file():
-            raise SSPError(f"{f}: no such FMU (the {comp} of scenario {s.name!r}); run `rnsfmu run {s.name}` "
-                           f"with an FMU engine to build it")
-        fmus[comp] = f
-    return sspxml.pack_fmus(Path(out_dir) / f"{s.name}.ssp", s.name, fmus, planar_system.parameter_values(s),
-                            connections(len(s.theta0)), s.description or s.name, 0.0, s.stop_time,
-                            s.sampling_period)
+    fmus = planar_system._fmus(s, fmu_dir, fmu_identifiers(s.controller),
+                               f"run `rnsfmu run {s.name}` with an FMU engine to build it")
+    return planar_system.pack(s, fmus, connections(len(s.theta0)), out_dir)
 
 
 def is_flex(raw) -> bool:

@@ -56,16 +56,25 @@ def parameter_values(scenario) -> dict[str, dict[str, float]]:
     return {"trajectory": v["reference"], "controller": v["controller"], "plant": v["plant"]}
 
 
-def _fmus(s, fmu_dir) -> dict[str, Path]:
+def _fmus(s, fmu_dir, identifiers: dict[str, str] | None = None, hint: str | None = None) -> dict[str, Path]:
+    """component -> the FMU file of ``identifiers`` (default: ``fmu_identifiers``) in ``fmu_dir``; ``SSPError``
+    (ending in ``hint``, by default the build command) for a missing one."""
     fmu_dir = Path(fmu_dir)
     fmus = {}
-    for comp, mid in fmu_identifiers(s.controller).items():
+    for comp, mid in (identifiers or fmu_identifiers(s.controller)).items():
         f = fmu_dir / f"{mid}.fmu"
         if not f.is_file():
-            raise SSPError(f"{f}: no such FMU (the {comp} of scenario {s.name!r}); build them with "
-                           f"`rnsfmu build --out {fmu_dir.parent}`")
+            raise SSPError(f"{f}: no such FMU (the {comp} of scenario {s.name!r}); "
+                           + (hint or f"build them with `rnsfmu build --out {fmu_dir.parent}`"))
         fmus[comp] = f
     return fmus
+
+
+def pack(s, fmus: dict[str, Path], conns, out_dir) -> Path:
+    """``<out_dir>/<scenario name>.ssp`` of the resolved scenario ``s``: ``fmus`` connected by ``conns``, the
+    parameter sets of ``parameter_values``, the scenario's stop time and sampling period."""
+    return sspxml.pack_fmus(Path(out_dir) / f"{s.name}.ssp", s.name, fmus, parameter_values(s), conns,
+                            s.description or s.name, 0.0, s.stop_time, s.sampling_period)
 
 
 def build_ssp(scenario, fmu_dir, out_dir, **overrides) -> Path:
@@ -73,9 +82,7 @@ def build_ssp(scenario, fmu_dir, out_dir, **overrides) -> Path:
     from .scenarios import load_scenario
     s = load_scenario(scenario, **overrides) if isinstance(scenario, str) else scenario
     axes = ["xyz"[i] for i in plant_system(s.arm).desc.plane]
-    return sspxml.pack_fmus(Path(out_dir) / f"{s.name}.ssp", s.name, _fmus(s, fmu_dir), parameter_values(s),
-                            connections(len(s.theta0), axes), s.description or s.name, 0.0, s.stop_time,
-                            s.sampling_period)
+    return pack(s, _fmus(s, fmu_dir), connections(len(s.theta0), axes), out_dir)
 
 
 # --------------------------------------------------------------------------- recorded signals -> Table
