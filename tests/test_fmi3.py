@@ -582,6 +582,34 @@ int main(void)
     if (fmi3GetFloat64(p, &vr_theta, 1, th, 3) || rnsfmu_trajectory_fmi3GetFloat64(t, &vr_xdes, 1, &xd, 1))
         return 4;
     printf("%.17g %.17g %.17g %.17g\n", th[0], th[1], th[2], xd);
+    /* refused calls: each must return fmi3Error (and be logged), none may touch memory it must not */
+    {
+        fmi3Float64 two[2], back[3];
+        fmi3FMUState st = NULL, st2 = NULL;
+        size_t n = 0;
+        fmi3Byte buf[4096];
+        const fmi3ValueReference bad = 999999u;
+        if (fmi3GetFloat64(p, &vr_theta, 1, two, 2) != fmi3Error) return 5;       /* nValues */
+        if (fmi3GetFloat64(p, &bad, 1, two, 1) != fmi3Error) return 6;           /* unknown vr */
+        if (fmi3GetFloat64(p, NULL, 1, two, 1) != fmi3Error) return 7;           /* NULL */
+        if (fmi3SetFloat64(p, &vr_theta, 1, tau, 3) != fmi3Error) return 8;      /* an output */
+        if (fmi3EnterInitializationMode(p, fmi3False, 0.0, 0.0, fmi3False, 0.0) != fmi3Error) return 9;
+        if (fmi3DoStep(p, 0.5, 1e-2, fmi3True, &e, &term, &early, &last) != fmi3Error) return 10;
+        if (fmi3SetContinuousStates(p, tau, 3) != fmi3Error) return 11;           /* ME call on CS */
+        if (fmi3DoStep(NULL, 1.0, 1e-2, fmi3True, &e, &term, &early, &last) != fmi3Error) return 12;
+        /* FMU state: serialize, step on, deserialize, restore: theta back to the saved value */
+        if (fmi3GetFMUState(p, &st) || fmi3SerializedFMUStateSize(p, st, &n) || n > sizeof buf ||
+            fmi3SerializeFMUState(p, st, buf, n))
+            return 13;
+        if (fmi3SerializeFMUState(p, st, buf, n - 1) != fmi3Error) return 14;   /* too small */
+        if (fmi3DoStep(p, 1.0, 1e-2, fmi3True, &e, &term, &early, &last)) return 15;
+        if (fmi3DeserializeFMUState(p, buf, n - 8, &st2) != fmi3Error) return 16; /* truncated */
+        if (fmi3DeserializeFMUState(p, buf, n, &st2) || fmi3SetFMUState(p, st2) ||
+            fmi3GetFloat64(p, &vr_theta, 1, back, 3))
+            return 17;
+        if (back[0] != th[0] || back[1] != th[1] || back[2] != th[2]) return 18;
+        if (fmi3FreeFMUState(p, &st)) return 19;   /* st2 is freed with the instance */
+    }
     fmi3FreeInstance(p);
     rnsfmu_trajectory_fmi3FreeInstance(t);
     return 0;
@@ -589,13 +617,28 @@ int main(void)
 """
 
 
-def test_source_fmus_link_together(fmus3, tmp_path):
+SAN = ["-fsanitize=address,undefined,float-cast-overflow", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer",
+       "-g"]
+SAN_GENERATED = SAN + ["-fno-sanitize=alignment,null,pointer-overflow,object-size"]   # as tests/test_fuzz.py
+
+
+@pytest.mark.parametrize("sanitize", [False, True], ids=["plain", "asan-ubsan"])
+def test_source_fmus_link_together(fmus3, tmp_path, sanitize):
     """The plant's and the trajectory's sources/, compiled as their buildDescription.xml says
-    (FMI3_FUNCTION_PREFIX), link into one program whose results equal the binaries' through fmpy."""
+    (FMI3_FUNCTION_PREFIX), link into one program whose results equal the binaries' through fmpy; refused
+    calls (nValues, unknown VR, NULL, an output set, out of order, wrong time, ME on CS, short buffers,
+    truncated images) return fmi3Error and an FMU state round trip restores theta; under ASan/UBSan with no
+    report (leaks included: the open FMU state is freed with its instance)."""
+    import os
     import subprocess
     import fmpy
     if shutil.which("gcc") is None:
         pytest.skip("needs gcc")
+    if sanitize:
+        probe = tmp_path / "probe.c"
+        probe.write_text("int main(void) { return 0; }\n")
+        if subprocess.run(["gcc", *SAN, str(probe), "-o", str(tmp_path / "probe")], capture_output=True).returncode:
+            pytest.skip("gcc without the address/undefined sanitizers")
     objs, tokens, vr = [], {}, {}
     for mid in ("rnsfmu_plant", "rnsfmu_trajectory"):
         src = tmp_path / mid
@@ -611,7 +654,8 @@ def test_source_fmus_link_together(fmus3, tmp_path):
         macro = bd.find(".//PreprocessorDefinition")
         for f in bd.iter("SourceFile"):
             o = tmp_path / f"{mid}_{Path(f.get('name')).stem}.o"
-            subprocess.run(["gcc", "-std=c99", "-O1", "-c", f"-D{macro.get('name')}={macro.get('value')}",
+            san = (SAN if f.get("name") == "fmi3_wrapper.c" else SAN_GENERATED) if sanitize else []
+            subprocess.run(["gcc", "-std=c99", "-O1", *san, "-c", f"-D{macro.get('name')}={macro.get('value')}",
                             "-I", str(src), str(src / f.get("name")), "-o", str(o)], check=True)
             objs.append(str(o))
     main = tmp_path / "main.c"
@@ -620,9 +664,15 @@ def test_source_fmus_link_together(fmus3, tmp_path):
             f"-DVR_THETA={vr['rnsfmu_plant.theta']}", f"-DVR_TAU={vr['rnsfmu_plant.tau']}",
             f"-DVR_XDES={vr['rnsfmu_trajectory.x_des']}"]
     exe = tmp_path / "master"
-    subprocess.run(["gcc", "-std=c99", *defs, "-I", str(tmp_path / "rnsfmu_plant"), str(main), *objs, "-lm",
-                    "-o", str(exe)], check=True)
-    got = [float(x) for x in subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout.split()]
+    subprocess.run(["gcc", "-std=c99", *(SAN if sanitize else []), *defs, "-I", str(tmp_path / "rnsfmu_plant"),
+                    str(main), *objs, "-lm", "-o", str(exe)], check=True)
+    env = dict(os.environ, ASAN_OPTIONS="detect_leaks=1:halt_on_error=1", UBSAN_OPTIONS="halt_on_error=1")
+    run = subprocess.run([str(exe)], capture_output=True, text=True, env=env)
+    assert run.returncode == 0, (run.returncode, run.stderr[-3000:])
+    assert "Sanitizer" not in run.stderr and "runtime error" not in run.stderr, run.stderr[-3000:]
+    # every refusal logged with its reason, but the one on a NULL instance (which has no logger)
+    assert run.stderr.count("[3 logStatusError]") == 9, run.stderr
+    got = [float(x) for x in run.stdout.split()]
     # the same through the shared libraries
     p = Comp(fmus3["rnsfmu_plant"], "p", tmp_path / "u")
     t = Comp(fmus3["rnsfmu_trajectory"], "t", tmp_path / "u")
