@@ -7,7 +7,10 @@ error level (the ``rel:`` spread of its SPECs) when its rows have several levels
 residual |theta_dot|, tangential and force errors; study 2: the null-space velocity at the end; spatial:
 position error and drift). ``invalid`` / ``fmi_error`` / ``error`` runs are counted, never averaged.
 
-Writes DIR/report/robustness.md (the table) and DIR/report/<label>.png (one panel per figure, one colour per
+The paired table compares the laws at the same points (planar OS-C and RNS-C runs share the design's points):
+the median of OS-C's figure / RNS-C's and the share of points where OS-C's is the larger.
+
+Writes DIR/report/robustness.md (the tables) and DIR/report/<label>.png (one panel per figure, one colour per
 scenario, median solid and p90 dashed), and prints the table.
 """
 from __future__ import annotations
@@ -105,6 +108,71 @@ def summarise(rows) -> list[dict]:
     return out
 
 
+PAIRED = [("max_tangential_error", "tangential err"), ("max_position_error", "position err"),
+          ("max_force_error_after_1s", "force err (t>1 s)"), ("residual_qd_norm", "residual \\|qd\\|"),
+          ("final_drift", "final drift")]
+
+
+def _pair_key(r) -> tuple:
+    """Rows of the two laws at the same point: the scenario's name without its law ('study1-os' -> 'study1')."""
+    parts = [p for p in str(r["scenario"]).split("-") if p not in ("os", "rns")]
+    return ("-".join(parts), r.get("label"), r.get("vary"), r.get("sample"), r.get("seed"))
+
+
+def paired(rows) -> list[dict]:
+    """OS-C against RNS-C at the same points (the same sample of the same design, both ok): per (label, study,
+    x) the median ratio OS/RNS of each figure and the share of points where OS-C's is the larger."""
+    by = {}
+    for r in rows:
+        if r.get("status") == "ok" and r.get("law") in ("os", "rns"):
+            by.setdefault(_pair_key(r), {})[r["law"]] = r
+    out = {}
+    by_label: dict = {}
+    for r in rows:
+        by_label.setdefault(r.get("label") or "", []).append(r)
+    axes = {label: _axis(lrows) for label, lrows in by_label.items()}
+    for key, laws in by.items():
+        if set(laws) != {"os", "rns"}:
+            continue
+        os_, rns = laws["os"], laws["rns"]
+        label = key[1] or ""
+        axis, xkey, _ = axes[label]
+        rec = out.setdefault((label, key[0], xkey(os_)), {"label": label, "study": key[0], "axis": axis,
+                                                           "x": xkey(os_), "pairs": 0, "ratios": {}})
+        rec["pairs"] += 1
+        for col, _ in PAIRED:
+            a, b = _num(os_.get(col)), _num(rns.get(col))
+            if math.isfinite(a) and math.isfinite(b) and b > 0:
+                rec["ratios"].setdefault(col, []).append(a / b)
+    res = []
+    for (label, study, x), rec in sorted(out.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2])):
+        rec["figures"] = {col: (float(np.median(v)), float(np.mean(np.array(v) > 1.0))) for col, v in
+                          rec.pop("ratios").items()}
+        res.append(rec)
+    return res
+
+
+def paired_markdown(recs: list[dict]) -> str:
+    if not recs:
+        return ""
+    lines = []
+    for label in dict.fromkeys(r["label"] for r in recs):
+        rs = [r for r in recs if r["label"] == label]
+        cols = [c for c in PAIRED if any(c[0] in r["figures"] for r in rs)]
+        lines.append(f"\n**{label or '(no label)'}: OS-C / RNS-C at the same points** (median ratio; in brackets "
+                     f"the share of points where OS-C's is larger)\n")
+        head = ["study", rs[0]["axis"], "pairs"] + [h for _, h in cols]
+        lines.append("| " + " | ".join(head) + " |")
+        lines.append("|" + "|".join(["---"] * len(head)) + "|")
+        for r in rs:
+            cells = [r["study"], _fmt(r["x"]), str(r["pairs"])]
+            for col, _ in cols:
+                med, share = r["figures"].get(col, (math.nan, math.nan))
+                cells.append(f"{_fmt(med)} ({100 * share:.0f} %)" if math.isfinite(med) else "-")
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
 def _fmt(v) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "-"
@@ -192,6 +260,9 @@ def report(sweep_dir, out=None) -> tuple[str, list[Path]]:
     out.mkdir(parents=True, exist_ok=True)
     summary = summarise(rows)
     text = markdown(summary)
+    pairs = paired_markdown(paired(rows))
+    if pairs:
+        text += "\n" + pairs
     (out / "robustness.md").write_text(text, encoding="utf-8")
     return text, plot(summary, out)
 

@@ -215,6 +215,19 @@ def test_sweep_report_writes_table_and_png(small, tmp_path):
     png = tmp_path / "rep" / "small.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert cli.main(["sweep-report", str(tmp_path / "nothing")]) == 2
+    # the paired comparison: OS-C / RNS-C at the same point of the design, as the rows give it
+    from rnsfmu.sweep_report import paired
+    assert "OS-C / RNS-C at the same points" in text
+    rows = read_rows(out)
+    recs = paired(rows)
+    assert sum(r["pairs"] for r in recs) == 2
+    for rec in recs:
+        os_ = next(r for r in rows if r["law"] == "os" and r["surface.stiffness"] == rec["x"])
+        rns = next(r for r in rows if r["law"] == "rns" and r["sample"] == os_["sample"])
+        assert rns["surface.stiffness"] == os_["surface.stiffness"]
+        ratio, share = rec["figures"]["max_tangential_error"]
+        assert ratio == pytest.approx(os_["max_tangential_error"] / rns["max_tangential_error"])
+        assert share == float(ratio > 1)
 
 
 def test_model_override_reaches_only_the_controller():
