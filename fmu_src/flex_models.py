@@ -15,13 +15,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 
 from ..controller.flex import FlexController
 from ..plant import paper_arm
 from ..plant.flexbase import FlexBasePlant
 from .models import (CONTROLLER_TUNABLE, _joint_vars, _param_vars, _plane_vars, algebraic_functions, build_specs,
-                     measured_inputs, planar_law_outputs, reference_vars, state_parameters, trajectory_spec)
+                     law_parameters, measured_inputs, planar_law_outputs, reference_vars, start_pose,
+                     state_parameters, trajectory_spec)
 from .spec import FmuSpec, Variable
 
 FLEX_TUNABLE = CONTROLLER_TUNABLE + ("base_model", "k_bd", "base_damping_target", "bd_mode")
@@ -36,7 +36,7 @@ def flex_plant_spec(plant: FlexBasePlant | None = None, model_identifier=PLANT_I
     plant = plant or FlexBasePlant(paper_arm())
     n, nb, axes = plant.n, plant.nb, ["xyz"[a] for a in plant.desc.plane]
     f = plant.functions()
-    q0 = plant.desc.q0 if plant.desc.q0 is not None else np.zeros(n)
+    q0 = start_pose(plant.desc)
     params = _param_vars(plant.params) + state_parameters(n, q0)
     inputs = _joint_vars("tau", n, "joint torque", "N.m")
     outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
@@ -74,8 +74,8 @@ def flex_controller_spec(kind: str, plant: FlexBasePlant | None = None) -> FmuSp
     ctrl = FlexController(plant.arm, kind, surface=plant.surface_model())
     law = ctrl.function()
     n, axes = plant.n, ["xyz"[a] for a in plant.desc.plane]
-    params = _param_vars(ctrl.params, FLEX_TUNABLE) + _param_vars(plant.arm.layout.parameters)
-    q0 = plant.desc.q0 if plant.desc.q0 is not None else np.zeros(n)
+    params = law_parameters(ctrl, FLEX_TUNABLE)
+    q0 = start_pose(plant.desc)
     inputs = (measured_inputs(n, q0) + reference_vars()
               + _plane_vars("base_force", axes, "measured force of the world on the base (F_B; base_model = 1) or "
                             "of the base on link 1 (base_model = 0, fb_mode = 1)", "N")

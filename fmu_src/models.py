@@ -41,6 +41,16 @@ def _plane_vars(name, axes, description, unit, start=0.0):
     return [Variable(f"{name}_{a}", start, unit, f"{description}, world {a}") for a in axes]
 
 
+def start_pose(desc) -> np.ndarray:
+    """The arm's initial configuration q0 of its description (zeros when it gives none)."""
+    return desc.q0 if desc.q0 is not None else np.zeros(desc.n)
+
+
+def law_parameters(ctrl, tunable) -> list[Variable]:
+    """A controller FMU's parameters: the law's (those named in ``tunable`` tunable), then its arm model's."""
+    return _param_vars(ctrl.params, tunable) + _param_vars(ctrl.arm.layout.parameters)
+
+
 def measured_inputs(n: int, q0) -> list[Variable]:
     """A controller's measured inputs theta[k] (start values: the arm's initial configuration q0, away from the
     straight-arm singularity), theta_dot[k] and f_meas."""
@@ -121,7 +131,7 @@ def plant_spec(plant: PlantSystem | None = None, model_identifier="rnsfmu_plant"
     plant = plant or PlantSystem(paper_arm())
     n, axes = plant.n, ["xyz"[a] for a in plant.desc.plane]
     f = plant.functions()
-    q0 = plant.desc.q0 if plant.desc.q0 is not None else np.zeros(n)
+    q0 = start_pose(plant.desc)
     params = _param_vars(plant.params) + state_parameters(n, q0)
     inputs = _joint_vars("tau", n, "joint torque", "N.m")
     outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
@@ -159,8 +169,8 @@ def controller_spec(kind: str, plant: PlantSystem | None = None, model_identifie
     ctrl = Controller(plant.arm, kind, surface=plant.surface_model())
     law = ctrl.function()
     n, axes = plant.n, ["xyz"[a] for a in plant.desc.plane]
-    params = _param_vars(ctrl.params, CONTROLLER_TUNABLE) + _param_vars(plant.arm.layout.parameters)
-    q0 = plant.desc.q0 if plant.desc.q0 is not None else np.zeros(n)
+    params = law_parameters(ctrl, CONTROLLER_TUNABLE)
+    q0 = start_pose(plant.desc)
     inputs = (measured_inputs(n, q0) + reference_vars()
               + _plane_vars("base_force", axes, "measured force of the base on link 1 (for the delayed F_B)", "N"))
     outputs = (planar_law_outputs(n)

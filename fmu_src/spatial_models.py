@@ -17,14 +17,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 
 from ..controller.path import N_SEGMENTS, OUTPUTS as PATH_OUTPUTS, build_path, path_parameters
 from ..controller.spatial_task import SpatialTaskController
 from ..plant.description import ArmDescription
 from ..plant.table import TablePlant
-from .models import (_joint_vars, _param_vars, algebraic_functions, build_specs, measured_inputs, plant_init,
-                     plant_model_exchange, state_parameters)
+from .models import (_joint_vars, _param_vars, algebraic_functions, build_specs, law_parameters, measured_inputs,
+                     plant_init, plant_model_exchange, start_pose, state_parameters)
 from .docs import icon_data
 from .spec import FmuSpec, Variable
 
@@ -53,7 +52,7 @@ def table_plant_spec(plant: TablePlant, model_identifier: str) -> FmuSpec:
     """The arm with point contact of its TCP on a plane; internal RK4 with substeps of at most ``substep``."""
     n, desc = plant.n, plant.desc
     f = plant.functions()
-    q0 = desc.q0 if desc.q0 is not None else np.zeros(n)
+    q0 = start_pose(desc)
     params = _param_vars(plant.params) + state_parameters(n, q0)
     inputs = _joint_vars("tau", n, "joint torque", "N.m")
     outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
@@ -90,8 +89,8 @@ def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: s
     ctrl = controller or SpatialTaskController(desc, kind)
     law = ctrl.function()
     n = desc.n
-    params = _param_vars(ctrl.params, CONTROLLER_TUNABLE) + _param_vars(ctrl.arm.layout.parameters)
-    q0 = desc.q0 if desc.q0 is not None else np.zeros(n)
+    params = law_parameters(ctrl, CONTROLLER_TUNABLE)
+    q0 = start_pose(desc)
     inputs = (measured_inputs(n, q0)
               + _xyz("p_des", "desired TCP position", "m") + _xyz("v_des", "desired TCP velocity", "m/s")
               + _xyz("a_des", "desired TCP acceleration", "m/s2")
