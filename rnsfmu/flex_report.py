@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .report import Run, _metric, _plt, _save, _seconds, _tables
+from .report import (COND_COUPLING, FORCE_AFTER_1S, HALF_CYCLE_QD, MAX_TAU, PEAK_QD, RUN_SECONDS, T_PEAK, Run,
+                     _metric, _plt, _save, _tables)
 
 FLEX_GROUPS = [
     ("flexible base: world-frame tracking and force", [
@@ -21,16 +22,16 @@ FLEX_GROUPS = [
         ("fixed|dx|", "m", _metric("fixed_base_tangential_error"), "{:.2e}"),
         ("gap dx", "m", _metric("world_gap_to_fixed"), "{:.2e}"),
         ("gap f", "N", _metric("force_gap_to_fixed"), "{:.2e}"),
-        ("|df|>1s", "N", _metric("max_force_error_after_1s"), "{:.2e}"),
-        ("max|tau|", "N.m", _metric("max_abs_tau"), "{:.3g}"),
-        ("run s", "s", _seconds, "{:.1f}"),
+        FORCE_AFTER_1S,
+        MAX_TAU,
+        RUN_SECONDS,
     ]),
     ("flexible base: joint space", [
-        ("peak|qd|", "rad/s", _metric("peak_qd_norm"), "{:.4g}"),
-        ("t_peak", "s", _metric("peak_qd_time"), "{:.3f}"),
-        ("|qd|(T/2)", "rad/s", _metric("half_cycle_qd_norm"), "{:.3g}"),
+        PEAK_QD,
+        T_PEAK,
+        HALF_CYCLE_QD,
         ("resid|qd|", "rad/s", _metric("residual_qd_norm"), "{:.3g}"),
-        ("cond(MAlMAlT)", "", _metric("max_cond_coupling"), "{:.3g}"),
+        COND_COUPLING,
     ]),
     ("flexible base: base vibration (about the quasi-static deflection F_E / K_b)", [
         ("peak|pB|", "m", _metric("peak_base_displacement"), "{:.3g}"),
@@ -42,13 +43,14 @@ FLEX_GROUPS = [
     ]),
 ]
 
-NOTES = ["max|dx|w: tangential error of the EE in the world frame (the plant's EE); fixed|dx|: the same law's on",
-         "  the fixed base (flex_study.fixed_base_scenario, reference simulation); gap dx, gap f: max over the run of",
-         "  |e_flex(t) - e_fixed(t)|, |f_flex(t) - f_fixed(t)| (0: tracks as if the base were fixed);",
-         "  max|dx|c: the controller's own view of the tangential error (the fixed-base model misses the base);",
-         "peak vib: max |p_B - F_E / K_b|; Evib = 1/2 m_b |V_B|^2 + 1/2 K_b |p_B - F_E / K_b|^2, at T/2 (the pause),",
-         "  at the end of the motion (6 s) and of the run (9 s); decay: fitted rate of Evib after the motion",
-         "  (the base alone, 2 D_b / (m_b + arm) ~ 0.8 1/s)."]
+NOTES = ["max|dx|w: tangential error of the EE in the world frame (the plant's EE); fixed|dx|: the same law's",
+         "  on the fixed base (flex_study.fixed_base_scenario, reference simulation); gap dx, gap f: max over",
+         "  the run of |e_flex(t) - e_fixed(t)|, |f_flex(t) - f_fixed(t)| (0: tracks as if the base were",
+         "  fixed); max|dx|c: the controller's own view of the tangential error (the fixed-base model misses",
+         "  the base);",
+         "peak vib: max |p_B - F_E / K_b|; Evib = 1/2 m_b |V_B|^2 + 1/2 K_b |p_B - F_E / K_b|^2, at T/2 (the",
+         "  pause), at the end of the motion (6 s) and of the run (9 s); decay: fitted rate of Evib after the",
+         "  motion (the base alone, 2 D_b / (m_b + arm) ~ 0.8 1/s)."]
 
 
 def add_fixed_base_gaps(runs: dict[str, Run]) -> None:

@@ -44,26 +44,36 @@ def _seconds(run):
     return run.seconds if math.isfinite(run.seconds) else None
 
 
+# columns (header, unit, getter(run) -> value or None, format) of more than one study's tables
+PEAK_QD = ("peak|qd|", "rad/s", _metric("peak_qd_norm"), "{:.4g}")
+T_PEAK = ("t_peak", "s", _metric("peak_qd_time"), "{:.3f}")
+HALF_CYCLE_QD = ("|qd|(T/2)", "rad/s", _metric("half_cycle_qd_norm"), "{:.3g}")
+MAX_KE = ("maxKE", "J", _metric("max_kinetic_energy"), "{:.3g}")
+COND_COUPLING = ("cond(MAlMAlT)", "", _metric("max_cond_coupling"), "{:.3g}")
+MAX_TAU = ("max|tau|", "N.m", _metric("max_abs_tau"), "{:.3g}")
+FORCE_AFTER_1S = ("|df|>1s", "N", _metric("max_force_error_after_1s"), "{:.2e}")
+RUN_SECONDS = ("run s", "s", _seconds, "{:.1f}")
+
 # (title, [(header, unit, getter(run) -> value or None, format)]): each group one table of at most WIDTH columns
 GROUPS = [
     ("joint space (study 1): |qd| beside the paper's figures, at the half cycle T/2", [
-        ("peak|qd|", "rad/s", _metric("peak_qd_norm"), "{:.4g}"),
+        PEAK_QD,
         ("paper", "rad/s", _paper("peak_qd_norm"), "{}"),
-        ("t_peak", "s", _metric("peak_qd_time"), "{:.3f}"),
+        T_PEAK,
         ("resid|qd|", "rad/s", _metric("residual_qd_norm"), "{:.4g}"),
         ("paper", "rad/s", _paper("residual_qd_norm"), "{}"),
-        ("|qd|(T/2)", "rad/s", _metric("half_cycle_qd_norm"), "{:.3g}"),
+        HALF_CYCLE_QD,
         ("KE(T/2)", "J", _metric("kinetic_energy_half_cycle"), "{:.3g}"),
-        ("maxKE", "J", _metric("max_kinetic_energy"), "{:.3g}"),
+        MAX_KE,
     ]),
     ("conditioning, effort and tracking", [
         ("cond(JM-1JT)", "", _metric("max_cond_mobility"), "{:.3g}"),
-        ("cond(MAlMAlT)", "", _metric("max_cond_coupling"), "{:.3g}"),
-        ("max|tau|", "N.m", _metric("max_abs_tau"), "{:.3g}"),
+        COND_COUPLING,
+        MAX_TAU,
         ("max|dx|", "m", _metric("max_tangential_error"), "{:.2e}"),
         ("max|df|", "N", _metric("max_force_error"), "{:.2e}"),
-        ("|df|>1s", "N", _metric("max_force_error_after_1s"), "{:.2e}"),
-        ("run s", "s", _seconds, "{:.1f}"),
+        FORCE_AFTER_1S,
+        RUN_SECONDS,
     ]),
     ("null space (study 2): decay under the null-space damping K = k_null I", [
         ("ns decay", "1/s", _metric("nullspace_decay_rate"), "{:.4f}"),

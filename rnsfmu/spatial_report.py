@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .report import WIDTH, Run, _fmt, _metric, _plt, _save, _tables
+from .report import FORCE_AFTER_1S, MAX_KE, PEAK_QD, RUN_SECONDS, WIDTH, Run, _fmt, _metric, _plt, _save, _tables
 
 M0_DEFAULT = (10.0, 100.0, 1.0e3, 1.0e4)
 M0_SCENARIO = "panda-rns21"
@@ -109,17 +109,17 @@ GROUPS = [
     ("tracking (design Sec. 6)", [
         ("max|dp|", "m", _metric("max_position_error"), "{:.2e}"),
         ("max|dR|", "rad", _metric("max_orientation_error"), "{:.2e}"),
-        ("|df|>1s", "N", _metric("max_force_error_after_1s"), "{:.2e}"),
+        FORCE_AFTER_1S,
         ("cond(Jv)", "", _metric("max_cond_position"), "{:.3g}"),
         ("finite", "", lambda r: None if "finite" not in r.metrics else ("yes" if r.metrics["finite"] else "NO"),
          "{}"),
         ("Ts", "ms", lambda r: r.scenario.sampling_period * 1e3, "{:g}"),
-        ("run s", "s", lambda r: r.seconds if math.isfinite(r.seconds) else None, "{:.1f}"),
+        RUN_SECONDS,
     ]),
     ("effort and limits", [
-        ("peak|qd|", "rad/s", _metric("peak_qd_norm"), "{:.4g}"),
+        PEAK_QD,
         ("t_peak", "s", _metric("peak_qd_time"), "{:.2f}"),
-        ("maxKE", "J", _metric("max_kinetic_energy"), "{:.3g}"),
+        MAX_KE,
         ("tau/lim", "", _metric("max_tau_ratio"), "{:.3f}"),
         ("qd/lim", "", _metric("max_qd_ratio"), "{:.3f}"),
         ("range+", "rad", _metric("max_range_excess"), "{:.3g}"),
