@@ -436,7 +436,7 @@ def run_task(task: Task, ssp_key: str, ssp_data, ids: dict) -> dict:
             row[f"err:{n}"] = float(v) / true - 1.0
     errs = [row[k] for k in row if k.startswith("err:")]
     row["model_error_rms"] = float(np.sqrt(np.mean(np.square(errs)))) if errs else 0.0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     status, message = "ok", ""
     try:
         base = _base(task.scenario)
@@ -470,6 +470,7 @@ def run_task(task: Task, ssp_key: str, ssp_data, ids: dict) -> dict:
     row["status"], row["message"] = status, message
     row["ssp"] = ssp_key
     row["run_seconds"] = time.perf_counter() - t0
+    row["run_cpu_seconds"] = time.process_time() - c0
     row["worker"] = f"{os.uname().nodename if hasattr(os, 'uname') else ''}:{os.getpid()}"
     return row
 
@@ -664,6 +665,8 @@ def _run(todo, out_dir, summary, scheduler, workers, build, no_build, progress, 
             futures.append(client.submit(run_task, t, key, data[t.scenario] if scheduler else path, ids,
                                          key=f"rnsfmu-run-{t.run_id}", pure=False))
         n = 0
+        run_seconds = []
+        summary["_run_seconds"] = run_seconds
         with Progress(len(todo), label="sweep", enabled=progress, delay=0.0, unit="run") as bar:
             for fut in as_completed(futures):
                 try:
@@ -675,6 +678,8 @@ def _run(todo, out_dir, summary, scheduler, workers, build, no_build, progress, 
                            "message": f"{type(exc).__name__}: {exc}"[:500]}
                 writer.write(row)
                 n += 1
+                if isinstance(row.get("run_seconds"), float):
+                    run_seconds.append((row["run_seconds"], row["run_cpu_seconds"]))
                 summary["statuses"][row["status"]] = summary["statuses"].get(row["status"], 0) + 1
                 bar.update(n)
                 if limit is not None and n >= limit:
@@ -698,13 +703,16 @@ def _run(todo, out_dir, summary, scheduler, workers, build, no_build, progress, 
     summary["new"] = summary.get("new") or sum(summary["statuses"].values())
     summary["wall_seconds"] = wall
     summary["runs_per_second"] = summary["new"] / wall if wall > 0 else math.nan
+    secs = summary.pop("_run_seconds", [])
+    summary["mean_run_seconds"] = float(np.mean([a for a, _ in secs])) if secs else math.nan    # inside the workers
+    summary["mean_run_cpu_seconds"] = float(np.mean([b for _, b in secs])) if secs else math.nan
     with open(out_dir / SUMMARIES, "a", encoding="utf-8") as f:
         f.write(json.dumps({**summary, "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}) + "\n")
     return summary
 
 
-def bare_run_seconds(scenario: str, build=None, repeat: int = 3, no_build: bool = False) -> float:
-    """The median wall time of one plain run (simulate the scenario's .ssp, its table and figures) here."""
+def bare_run_seconds(scenario: str, build=None, repeat: int = 3, no_build: bool = False) -> tuple[float, float]:
+    """The median (wall, CPU) time of one plain run (simulate the scenario's .ssp, its table and figures) here."""
     from . import engines
     from .scenarios import load_scenario
     from .ssp import simulate
@@ -712,11 +720,11 @@ def bare_run_seconds(scenario: str, build=None, repeat: int = 3, no_build: bool 
     key, path, ids = prepare_ssps([scenario], build, no_build)[scenario]
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         raw = simulate(path, algorithm="jacobi" if s.delay else "gauss-seidel")
         engines.metrics(engines.to_table(raw, s), s)
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        times.append((time.perf_counter() - t0, time.process_time() - c0))
+    return float(np.median([a for a, _ in times])), float(np.median([b for _, b in times]))
 
 
 # --------------------------------------------------------------------------- CLI
@@ -756,9 +764,12 @@ def cmd_sweep(args) -> int:
     print(f"{args.out}: {s['runs']} runs ({s['done_before']} done before, {s['new']} now: {st}); "
           f"{s['wall_seconds']:.1f} s on {s['workers']} workers, {s['runs_per_second']:.2f} runs/s")
     if bare is not None and s["new"]:
+        wall, cpu = bare
         per_run = s["wall_seconds"] * (s["workers"] or 1) / s["new"]
-        print(f"bench: one plain run {bare:.3f} s here; in the sweep {per_run:.3f} worker-s per run "
-              f"(overhead {100 * (per_run / bare - 1):+.1f} %); speed-up over the plain run "
-              f"{s['runs_per_second'] * bare:.2f}x")
+        print(f"bench: one plain run here (median of 3): {wall:.3f} s wall, {cpu:.3f} s CPU. In the sweep, per run: "
+              f"{per_run:.3f} s wall x workers ({100 * (per_run / wall - 1):+.1f} %), {s['mean_run_seconds']:.3f} s wall "
+              f"inside a worker ({100 * (s['mean_run_seconds'] / wall - 1):+.1f} %), {s['mean_run_cpu_seconds']:.3f} s "
+              f"CPU inside a worker ({100 * (s['mean_run_cpu_seconds'] / cpu - 1):+.1f} %); {s['runs_per_second']:.2f} "
+              f"runs/s = {s['runs_per_second'] * wall:.2f}x one plain run after another")
     print(f"table: {Path(args.out) / CSV}")
     return 0 if not s.get("interrupted") else 130
