@@ -140,6 +140,24 @@ def test_sweep_equals_single_runs(small):
     assert r["max_tangential_error"] != pytest.approx(base["max_tangential_error"], rel=1e-6)
 
 
+def test_sweep_on_a_running_scheduler(small, tmp_path):
+    """--scheduler ADDRESS: the archives go to the workers by Client.scatter (no shared files needed); the rows
+    are those of the LocalCluster sweep, run for run."""
+    from dask.distributed import LocalCluster
+    out, vary, _ = small
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        summary = sweep(["study1-os", "study1-rns"], vary, tmp_path / "remote", samples=2, seed=1, label="small",
+                        scheduler=cluster.scheduler_address, progress=False)
+    assert summary["new"] == 4 and summary["workers"] == 1
+    mine = {r["run_id"]: r for r in read_rows(out)}
+    rows = read_rows(tmp_path / "remote")
+    assert {r["run_id"] for r in rows} == set(mine)
+    for r in rows:
+        for k, v in mine[r["run_id"]].items():
+            if k not in ("run_seconds", "run_cpu_seconds", "worker", "ssp"):   # ssp: the packing's hash
+                assert r[k] == v or (isinstance(v, float) and math.isnan(v) and math.isnan(r[k])), k
+
+
 def test_table_columns_and_csv(small):
     out, vary, summary = small
     import csv
