@@ -594,10 +594,13 @@ def _client(scheduler, workers):
     if scheduler:
         return Client(scheduler), None
     import warnings
-    with warnings.catch_warnings():     # no dashboard; its HTTP server moves off a busy port 8787 silently
-        warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=40)
+    import dask
+    # no statistical profiler in the workers (a thread sampling every 10 ms: CPU the runs would share); the
+    # nannies hand this config to the worker processes
+    with warnings.catch_warnings(), dask.config.set({"distributed.worker.profile.enabled": False}):
+        warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")   # no dashboard; its HTTP server
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,  # moves off a busy 8787
+                               dashboard_address=None, silence_logs=40)
     return Client(cluster), cluster
 
 
