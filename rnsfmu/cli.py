@@ -13,7 +13,10 @@ listed in ``SUBCOMMANDS``; each imports its module only when it runs):
   beside the paper's figures and writes the plots like Figs. 4-8; ``--spatial`` (or panda-* names in
   ``--scenarios``) the spatial study, ``--sampling``, ``--m0-sweep`` its extra runs;
 * ``rnsfmu build [--arm NAME | --urdf FILE --root LINK --tip LINK]``, ``export-c``, ``bench``, ``analyze``:
-  the FMUs (planar, or of a spatial arm), the C export, the benchmark, the linear analysis.
+  the FMUs (planar, or of a spatial arm), the C export, the benchmark, the linear analysis;
+* ``rnsfmu sweep SCENARIO... --vary NAME=SPEC ... --out DIR`` many runs with perturbed parameters (the
+  controller's model against the true plant) on Dask, one table DIR/runs.csv, resumable; ``rnsfmu sweep-report
+  DIR`` its degradation curves and tables (``rnsfmu.sweep``, ``rnsfmu.sweep_report``, docs/robustness.md).
 
 The FMUs are built into one folder, ``engines.build_dir()`` (``--build-dir``, ``$RNSFMU_BUILD_DIR``, the user
 cache), before a run's clock starts; a command says "building ID into DIR" only for an FMU it rebuilds.
