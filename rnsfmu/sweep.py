@@ -185,6 +185,10 @@ def _valid(scenario: str) -> tuple[dict, tuple[str, ...]]:
             v = {"True": 1.0, "False": 0.0, "true": 1.0, "false": 0.0}.get(r.default)
         values[r.name] = v
     arm = tuple(n[len("model."):] for n in values if n.startswith("model."))
+    from .scenarios import load_scenario
+    if load_scenario(scenario).family == "planar":      # the sensor's (rnsfmu.sensor_system): 0 = no noise
+        from .sensor_system import NOISE_NAMES
+        values.update({n: 0.0 for n in NOISE_NAMES})
     return values, arm
 
 
@@ -327,6 +331,8 @@ def tasks(scenarios: list[str], vary: list[str], samples: int, seed: int, kind: 
             for dim, uj in zip(dims, u):
                 for n in dim.names:
                     ov[n] = _plain(dim.spec.sample(float(uj), _true(sc, n)))
+            if any(n.startswith("noise.") for n in ov) and "noise.seed" not in ov:
+                ov["noise.seed"] = float(1000 * seed + i)          # each run its own noise, reproducible
             rid = run_id(sc, ov, seed, i)
             if rid in ids:
                 continue
@@ -441,9 +447,15 @@ def run_task(task: Task, ssp_key: str, ssp_data, ids: dict) -> dict:
     try:
         base = _base(task.scenario)
         row["law"] = base.controller
-        s = load_scenario(task.scenario, **task.overrides)
+        noise = {k: v for k, v in task.overrides.items() if k.startswith("noise.")}
+        s = load_scenario(task.scenario, **{k: v for k, v in task.overrides.items() if k not in noise})
         path = _local_ssp(ssp_key, ssp_data)
         sets = parameter_sets(s, base, _interfaces(ssp_key, path), ids)
+        if noise:
+            from .ssp import sspxml
+            fmu = _interfaces(ssp_key, path)[ids["sensor"]]
+            sets["sensor"] = sspxml.ssv_bytes(sspxml.ParameterSet(f"{s.name}-noise", [
+                sspxml.Parameter(k, fmu[k][0], float(v), fmu[k][1] or None) for k, v in noise.items()]))
         raw = simulate(path, algorithm="jacobi" if s.delay else "gauss-seidel", step=s.sampling_period,
                        stop=s.stop_time, parameter_sets=sets)
         table = engines.to_table(raw, s)
@@ -547,7 +559,7 @@ class _Writer:
 # --------------------------------------------------------------------------- the sweep (client)
 
 def prepare_ssps(scenarios: list[str], build=None, no_build: bool = False,
-                 copy_to=None) -> dict[str, tuple[str, str, dict]]:
+                 copy_to=None, noisy=()) -> dict[str, tuple[str, str, dict]]:
     """scenario -> (key, .ssp path, component -> FMU id): FMUs built (``no_build``: those in the build folder as
     they are) and archives packed once, here; ``copy_to``: the archives copied to ``copy_to/ssp/SCENARIO-KEY.ssp``
     (KEY: the archive's hash), the files the runs read."""
@@ -566,6 +578,11 @@ def prepare_ssps(scenarios: list[str], build=None, no_build: bool = False,
                 raise SweepError(f"--no-build: {exc}") from None
         else:
             ssp, _ = engines.prepare(s, out_dir=root, fmu_dir=root / "fmus", say=say)
+        if sc in noisy:                 # the system with the sensor (rnsfmu.sensor_system)
+            from .sensor_system import build_noisy_ssp, build_sensor_fmu
+            if not no_build:
+                build_sensor_fmu(root / "fmus", len(s.theta0))
+            ssp = build_noisy_ssp(s, root / "fmus", root / "ssp" / "sensor")
         data = Path(ssp).read_bytes()
         key = hashlib.sha256(data).hexdigest()[:20]
         if copy_to is not None:         # the sweep's own copy: a later repack of the build folder changes nothing
@@ -650,7 +667,8 @@ def _lock(out_dir: Path):
 
 def _run(todo, out_dir, summary, scheduler, workers, build, no_build, progress, say, limit) -> dict:
     from .progress import Progress
-    ssps = prepare_ssps(sorted({t.scenario for t in todo}), build, no_build, copy_to=out_dir)
+    ssps = prepare_ssps(sorted({t.scenario for t in todo}), build, no_build, copy_to=out_dir,
+                        noisy={t.scenario for t in todo if any(k.startswith("noise.") for k in t.overrides)})
     writer = _Writer(out_dir)
     client = cluster = None
     futures = []

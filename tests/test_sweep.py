@@ -261,3 +261,61 @@ def test_model_override_reaches_only_the_controller():
     with pytest.raises(ScenarioError, match="fmpy"):
         simulate(s, progress=False)
     assert any(r.name == "model.link1.com_x" for r in cli.settable("study1-rns"))
+
+
+# --------------------------------------------------------------------------- measurement noise (the sensor FMU)
+
+def test_noise_generator_statistics():
+    """The counter-based generator: mean 0, standard deviation 1, no correlation between samples, channels or
+    seeds; the same (t, seed) the same number; zero standard deviations pass the inputs through exactly."""
+    from rnsfmu.fmu.sensor_model import noise_function
+    f = noise_function(3)
+    t = np.arange(0.0, 6.0, 1e-3)
+    F = f.map(len(t))
+    qd_in, f_in = np.linspace(-1, 1, 3 * len(t)).reshape(3, -1), np.linspace(0, 10, len(t)).reshape(1, -1)
+
+    def noise(seed, sq=1.0, sf=1.0):
+        qd, fm = F(qd_in, f_in, sq, sf, seed, t.reshape(1, -1))
+        return np.vstack([np.array(qd) - qd_in, np.array(fm) - f_in])
+    z = noise(7.0)
+    assert np.all(np.abs(z.mean(axis=1)) < 4 / np.sqrt(len(t)))            # 4 standard errors
+    assert np.all(np.abs(z.std(axis=1) - 1) < 0.05)
+    assert all(abs(np.corrcoef(r[:-1], r[1:])[0, 1]) < 0.05 for r in z)
+    assert np.all(np.abs(np.corrcoef(z)[np.triu_indices(4, 1)]) < 0.05)
+    assert abs(np.corrcoef(z[0], noise(8.0)[0])[0, 1]) < 0.05
+    assert np.array_equal(z, noise(7.0))
+    assert np.mean(np.abs(z) > 3) < 0.006                                   # Gaussian tails, not uniform
+    z2 = noise(7.0, 0.5, 2.0)
+    assert np.allclose(z2[:3], 0.5 * z[:3], atol=1e-12) and np.allclose(z2[3], 2.0 * z[3], atol=1e-12)
+    assert np.array_equal(noise(7.0, 0.0, 0.0), np.zeros_like(z))
+
+
+def test_noise_sweep_through_the_sensor_fmu(tmp_path):
+    """noise.* names put the sensor FMU between plant and controller: zero noise = the system without it, run
+    for run; noise of std 0.2 N on f_meas is there in the signals (the sensor's output minus the plant's force);
+    the noise is seeded (each run its own seed, recorded)."""
+    from rnsfmu import sensor_system
+    from rnsfmu.ssp import simulate, sspxml
+    out = tmp_path / "noise"
+    sweep(["study1-os"], ["noise.f_std=[0,0.2]"], out, samples=1, kind="grid", workers=2, progress=False)
+    rows = {r["noise.f_std"]: r for r in read_rows(out)}
+    assert set(rows) == {0.0, 0.2} and {r["status"] for r in rows.values()} == {"ok"}
+    assert rows[0.0]["noise.seed"] != rows[0.2]["noise.seed"]
+    alone = _metrics("study1-os", {})
+    for k, v in alone.items():
+        assert rows[0.0][k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
+    assert rows[0.2]["max_force_error_after_1s"] > 10 * alone["max_force_error_after_1s"]
+    s = load_scenario("study1-os")
+    fmu_dir = engines.build_dir() / "fmus"
+    sensor_system.build_sensor_fmu(fmu_dir)
+    ssp = sensor_system.build_noisy_ssp(s, fmu_dir, tmp_path / "ssp")
+    pset = sspxml.ssv_bytes(sspxml.ParameterSet("n", [sspxml.Parameter("noise.f_std", "Real", 0.2, "N"),
+                                                      sspxml.Parameter("noise.seed", "Real", 3.0, "1")]))
+    raw = simulate(ssp, parameter_sets={"sensor": pset})
+    col = {c: i for i, c in enumerate(raw.columns)}
+    d = raw.data[:, col["sensor.f_meas"]] - raw.data[:, col["plant.f_normal"]]
+    assert abs(d.std() - 0.2) < 0.01 and abs(d.mean()) < 0.01
+    qd = raw.data[:, col["sensor.theta_dot[1]"]] - raw.data[:, col["plant.theta_dot[1]"]]
+    assert np.array_equal(qd, np.zeros_like(qd))                            # noise.theta_dot_std = 0
+    again = simulate(ssp, parameter_sets={"sensor": pset})
+    assert np.array_equal(again.data, raw.data)
