@@ -444,7 +444,6 @@ static fmi2Status ensure_y(Instance *S, const char *fname)
     return fmi2OK;
 }
 
-/* The variable of value reference vr: a row of the table, or der(state i) at NV + i. */
 /* S->xdot = deriv(x, u, p, t): the derivatives of the continuous states x[0 .. NXC-1]. */
 static fmi2Status compute_xdot(Instance *S, const char *fname)
 {
@@ -470,6 +469,7 @@ static fmi2Status compute_xdot(Instance *S, const char *fname)
     return fmi2OK;
 }
 
+/* The variable of value reference vr: a row of the table, or der(state i) at NV + i. */
 static const CfgVariable *var_at(const Instance *S, fmi2ValueReference vr)
 {
     if (vr < (fmi2ValueReference)NV)

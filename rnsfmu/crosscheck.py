@@ -58,13 +58,6 @@ def _differences(defaults: dict, applied: dict) -> list[str]:
     return bad
 
 
-def _write_csv(path: Path, time: np.ndarray, names: list[str], columns: list[np.ndarray]) -> None:
-    with open(path, "w") as f:
-        f.write(",".join(['"time"'] + [f'"{n}"' for n in names]) + "\n")
-        for k in range(len(time)):
-            f.write(",".join([repr(float(time[k]))] + [repr(float(c[k])) for c in columns]) + "\n")
-
-
 def _readme(mid: str, md, scenario, inputs: list[str], outputs: list[str], h: float, stop: float, version: str,
             platform: str) -> str:
     kind = ("a controller: direct feedthrough, no state" if mid.endswith("_controller") else
@@ -98,6 +91,7 @@ def crosscheck(scenario, out_dir, fmu_dir, version: str, platform: str = "linux6
                progress: bool = False) -> list[Path]:
     """Write the cross-check folders of every FMU of ``scenario`` (a resolved Scenario) into ``out_dir``."""
     from fmpy import read_model_description, simulate_fmu
+    from fmpy.util import write_csv
     from .engines import pack
     from .ssp import simulate
     out_dir = Path(out_dir)
@@ -124,12 +118,12 @@ def crosscheck(scenario, out_dir, fmu_dir, version: str, platform: str = "linux6
         shutil.copy(fmu, folder / f"{mid}.fmu")
         signal = None
         if inputs:
-            _write_csv(folder / f"{mid}_in.csv", raw.time, inputs, [cols[f"{comp}.{n}"] for n in inputs])
             dtype = [("time", np.float64)] + [(n, np.float64) for n in inputs]
             signal = np.array(list(zip(raw.time, *[cols[f"{comp}.{n}"] for n in inputs])), dtype=dtype)
+            write_csv(folder / f"{mid}_in.csv", signal)
         res = simulate_fmu(str(fmu), start_time=0.0, stop_time=stop, step_size=h, output_interval=h,
                            input=signal, output=outputs, fmi_type="CoSimulation")
-        _write_csv(folder / f"{mid}_ref.csv", res["time"], outputs, [res[n] for n in outputs])
+        write_csv(folder / f"{mid}_ref.csv", res, columns=outputs)
         (folder / f"{mid}_ref.opt").write_text(f"StartTime, 0.0\nStopTime, {stop!r}\nStepSize, {h!r}\n"
                                                f"RelTol, {REL_TOL!r}\n")
         (folder / "ReadMe.md").write_text(_readme(mid, md, scenario, inputs, outputs, h, stop, version, platform))

@@ -109,13 +109,12 @@ def plot(info: SystemInfo, path, title: str | None = None) -> Path:
                                     ec="#2d5b9a", lw=1.4))
         text = f"{name}\n{ident}" + ("\n(direct feedthrough)" if _feedthrough(md) else "")
         ax.text(x, y, text, ha="center", va="center", fontsize=8)
-    for k, ((a, b), labels) in enumerate(edges(info).items()):
+    for (a, b), labels in edges(info).items():
         (xa, _), (xb, _) = pos[a], pos[b]
         forward = xb > xa
-        lvl = 0.45 if forward else -0.45
-        rad = -0.35 if forward else -0.35
+        lvl = 0.45 if forward else -0.45       # forward arrows above the boxes, feedback below (arc3 bends them)
         arrow = FancyArrowPatch((xa + (0.3 if forward else -0.3), lvl), (xb - (0.3 if forward else -0.3), lvl),
-                                connectionstyle=f"arc3,rad={rad}", arrowstyle="-|>", mutation_scale=12,
+                                connectionstyle="arc3,rad=-0.35", arrowstyle="-|>", mutation_scale=12,
                                 lw=1.1, color="#444")
         ax.add_patch(arrow)
         xm = (xa + xb) / 2
