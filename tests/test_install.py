@@ -58,8 +58,8 @@ def test_main_job_runs_without_the_extras(fmus, tmp_path):
 
 
 def test_readme_commands_install_what_they_run():
-    """The README's set-up command installs the cross compiler (the FMUs it builds carry win64 and darwin64
-    binaries); its test command installs the test extra."""
+    """The README's set-up command installs the cross compiler (so `rnsfmu build` puts win64 and darwin64
+    binaries into the FMUs); its test command installs the test extra."""
     import re
     text = (ROOT / "README.md").read_text()
     blocks = re.findall(r"```sh\n(.*?)```", text, re.S)
