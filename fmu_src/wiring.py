@@ -1,5 +1,5 @@
 """How the project's FMUs connect in its systems, by connector names: the one list of connections the SSP systems
-(``rnsfmu.planar_system``, ``rnsfmu.spatial_system``, the flexible base's and the sensors' variants of them) pack
+(``rnsfmu.families.planar.system``, ``rnsfmu.families.spatial.system``, the flexible base's and the sensors' variants of them) pack
 and the FMUs' documentation (``docs.study_wiring``) describes.
 
 A connection is (start element, start connector, end element, end connector); the elements are the systems'

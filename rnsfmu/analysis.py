@@ -56,7 +56,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .refsim import controller_function
+from .families.planar.study import controller_function
 from .family import get as get_family
 from .scenarios import Scenario, load_scenario, plant_system, scenario_family
 
@@ -594,7 +594,7 @@ class PathAnalysis:
 
 def nominal_path(scenario: Scenario, delay: bool | None = None):
     """(table, Z, R) of the reference simulation: the loop states z_k and references r_k at every sample."""
-    from . import refsim
+    from .families.planar import study as refsim
     st = loop_structure(scenario, delay)
     table = refsim.simulate(scenario, delay=st.delay, progress=False)
     n = st.n

@@ -48,7 +48,7 @@ def default_scenario(arm: str, kind: str, scenarios_file=None):
     if name in scenario_names("spatial", scenarios_file):
         return load_scenario(name, scenarios_file)
     from .scenarios import _data, _merge
-    from .spatial_scenarios import resolve_spatial
+    from .families.spatial.scenarios import resolve_spatial
     raw = _merge(_data(scenarios_file).get("spatial_defaults", {}), {"arm": arm, "controller": kind,
                                                                      "description": f"[spatial_defaults] for {arm}"})
     return resolve_spatial(name, raw, {})
@@ -99,7 +99,7 @@ def export_scenario(scenario, out_dir, record_time: float | None = None, progres
 
 def load_scenario_like(scenario, **overrides):
     """``scenario`` again with some settings overridden (it must come from a name that resolves again)."""
-    from .spatial_scenarios import resolve_spatial
+    from .families.spatial.scenarios import resolve_spatial
     raw = {k: v for k, v in scenario.settings.items()}
     raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in raw.items()}
     return resolve_spatial(scenario.name, raw, overrides)

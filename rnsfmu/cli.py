@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from . import realism
+from .families.spatial import realism
 from .family import families, get as get_family
 from .plant.description import DescriptionError
 # the engines, one run and its provenance (rnsfmu.runs: the reports and the robot loop use them too)
@@ -220,7 +220,7 @@ def cmd_report(args) -> int:
         return realism.cmd_realism(args, UsageError)
     from .report import Run
     from .scenarios import scenario_family, scenario_names
-    from .spatial_report import format_m0_table, m0_scenarios, plot_m0, spatial_scenario
+    from .families.spatial.report import format_m0_table, m0_scenarios, plot_m0, spatial_scenario
     names = list(args.scenarios or [])
     if args.spatial:
         names += [n for n in scenario_names("spatial") if n not in names]

@@ -1,6 +1,6 @@
 """The engines of ``rnsfmu run``: a scenario (planar or spatial) or an ``.ssp`` file -> the study's Table.
 
-* ``reference``: the reference simulation (``rnsfmu.refsim`` planar, ``rnsfmu.spatial_study`` spatial);
+* ``reference``: the reference simulation (``rnsfmu.families.planar.study`` planar, ``rnsfmu.families.spatial.study`` spatial);
 * ``fmpy``: the scenario's ``.ssp`` (its FMUs built first, content-hash cached) on the project's fmpy runner,
   Gauss-Seidel, or Jacobi with the one-sample delay;
 * ``libcosim``: the same ``.ssp`` on libcosim (always Jacobi).

@@ -24,14 +24,6 @@ from pathlib import Path
 import numpy as np
 
 
-def record_columns(n: int = 3, axes=("x", "z")) -> list[str]:
-    a, b = axes
-    cols = ["t"] + [f"theta[{i}]" for i in range(1, n + 1)] + [f"theta_dot[{i}]" for i in range(1, n + 1)]
-    cols += [f"ee_{a}", f"ee_{b}", "f_normal", f"base_force_{a}", f"base_force_{b}"]
-    cols += [f"tau[{i}]" for i in range(1, n + 1)] + [f"tau_cmd[{i}]" for i in range(1, n + 1)]
-    cols += ["cond_mobility", "cond_coupling", "kinetic_energy", "x", "v", "force_error", f"F_B_{a}", f"F_B_{b}"]
-    cols += ["x_des", "v_des", "a_des", "f_des", "qd_norm", "nullspace_J", "nullspace_MAl", "nullspace_JM"]
-    return cols
 
 
 class Table:
@@ -87,93 +79,10 @@ def at(t: np.ndarray, y: np.ndarray, when: float) -> float:
     return float(y[i])
 
 
-# The null-space velocity and fit window used for each controller (see NULLSPACE_NOTE).
-NULLSPACE_COLUMN = {"rns": "nullspace_MAl", "os": "nullspace_J"}     # nullspace_qd_* [rad/s]
-DECAY_COLUMN = {"rns": "nullspace_MAl", "os": "nullspace_JM"}         # nullspace_decay_rate
-NOISE_FLOOR = 1e-8            # relative to the initial value: samples below it are left out of the fit
-NULLSPACE_NOTE = """\
-Null-space velocity of study 2 (the figure each controller's damping acts on; K = k_null):
-* RNS-C, (23): y = (I - M_Al^+ M_Al) theta_dot, Euclidean norm (``nullspace_MAl``). The closed
-  loop is theta_dd = theta_dd_p + P(-K theta_dot) with P theta_dd_p = 0 and P orthogonal, so
-  y^T P_dot y = 0 and d|y|/dt = -K |y| up to terms in (I - P) theta_dot (tiny here).
-* OS-C, (6): y = (I - J_M# J) theta_dot (J_M# the dynamically consistent inverse), in the
-  kinetic-energy metric |y|_M = sqrt(y^T M y) (``nullspace_JM``): by the skew symmetry of
-  M_dot - 2C, d/dt(y^T M y / 2) = -K y^T M y up to terms in J theta_dot, so this norm decays at K,
-  while the Euclidean |(I - J^+ J) theta_dot| of the same run decays at 0.5 .. 1.7 1/s, reaching K
-  only after ~4 s (measured). With the EE held, the J- and M_Al-null-space Euclidean norms both
-  equal |theta_dot| to ~1e-6 m0 being large, so choosing between those two does not matter; the
-  metric does.
-nullspace_qd_0/_1s/_end are Euclidean norms in rad/s (OS-C: |(I - J^+ J) theta_dot|); the decay
-rate is minus the least-squares slope of log(norm) over the whole run (both norms are
-exponential from t = 0 at this rate within 0.2 %), samples below NOISE_FLOOR times the initial
-value left out (none in the studies: the norms end near 5e-3)."""
 
 
-def compute_metrics(table: Table, kind: str | None = None, half_cycle_time: float | None = None,
-                    study2: bool | None = None, force_settle_time: float = 1.0) -> dict[str, float]:
-    """The figures of design page Sec. 7 (SI units, plain floats).
-
-    ``kind`` ("rns"/"os") picks the null-space velocity of study 2 (NULLSPACE_COLUMN; default: "rns" if the
-    F_B columns are non-zero, else "os"); ``half_cycle_time`` defaults to the first time
-    |x_des| is largest (or the middle of the run when x_des is identically 0); ``study2`` (the null-space
-    figures) defaults to "x_des and f_des are identically zero".
-    """
-    t = table["t"]
-    qd = table.group("theta_dot")
-    qd_norm = np.linalg.norm(qd, axis=1)
-    x_des = table["x_des"]
-    if half_cycle_time is None:
-        half_cycle_time = float(t[int(np.argmax(np.abs(x_des)))]) if np.any(x_des != 0) else float(
-            0.5 * (t[0] + t[-1]))
-    i_pk = int(np.argmax(qd_norm))
-    f_err = np.abs(table["f_des"] - table["f_normal"])
-    after = t >= force_settle_time - 1e-9
-    tau = table.group("tau")
-    ke = table["kinetic_energy"]
-    m = {
-        "peak_qd_norm": float(qd_norm[i_pk]),
-        "peak_qd_time": float(t[i_pk]),
-        "residual_qd_norm": float(qd_norm[-1]),
-        "half_cycle_qd_norm": at(t, qd_norm, half_cycle_time),
-        "max_tangential_error": float(np.max(np.abs(x_des - table["x"]))),
-        "max_force_error": float(np.max(f_err)),
-        "max_force_error_after_1s": float(np.max(f_err[after])) if np.any(after) else math.nan,
-        "max_cond_mobility": float(np.max(table["cond_mobility"])),
-        "max_cond_coupling": float(np.max(table["cond_coupling"])),
-        "kinetic_energy_half_cycle": at(t, ke, half_cycle_time),
-        "max_kinetic_energy": float(np.max(ke)),
-        "max_abs_tau": float(np.max(np.abs(tau))),
-    }
-    if study2 is None:
-        study2 = bool(np.all(x_des == 0) and np.all(table["f_des"] == 0))
-    if study2:
-        m.update(nullspace_metrics(table, kind))
-    return m
 
 
-def nullspace_metrics(table: Table, kind: str | None = None) -> dict[str, float]:
-    """Study 2's figures; the null-space velocity of controller ``kind`` is defined in NULLSPACE_NOTE."""
-    t = table["t"]
-    if kind is None:
-        fb = [c for c in table.columns if c.startswith("F_B_")]
-        kind = "rns" if any(np.any(table[c] != 0) for c in fb) else "os"
-    y = table[DECAY_COLUMN[kind]]
-    sel = np.isfinite(y) & (y > NOISE_FLOOR * y[0])
-    if np.count_nonzero(sel) >= 2:
-        slope = np.polyfit(t[sel], np.log(y[sel]), 1)[0]
-    else:
-        slope = math.nan
-    y = table[NULLSPACE_COLUMN[kind]]
-    ee = np.column_stack([table[c] for c in table.columns if c.startswith("ee_")])
-    err = np.linalg.norm(ee - ee[0], axis=1)
-    return {
-        "nullspace_qd_0": float(y[0]),
-        "nullspace_qd_1s": at(t, y, t[0] + 1.0),
-        "nullspace_qd_end": float(y[-1]),
-        "nullspace_decay_rate": float(-slope),
-        "max_ee_error": float(np.max(err)),
-        "final_ee_error": float(err[-1]),
-    }
 
 
 def _clean(v):

@@ -271,7 +271,7 @@ def control_loop(ctrl, torques, law, path, guard, s, duration: float, normal) ->
     """Run the torque loop on ``ctrl`` (``readOnce()`` -> (state, duration), ``writeOnce(cmd)``) until robot time
     ``duration``; ``torques(list)`` makes a command (``pylibfranka.Torques``). Never raises for a stop: the
     error is in the result."""
-    from .spatial_study import record_columns
+    from .families.spatial.study import record_columns
     n = len(s.theta0)
     cols = record_columns(n)
     ci = {c: i for i, c in enumerate(cols)}
@@ -362,7 +362,7 @@ def replay_law(law, rows: np.ndarray, n: int = 7) -> np.ndarray:
     """The torques ``law`` (``FmuLaw`` or ``CLawAdapter``, fresh) gives for the inputs recorded in the loop's
     ``rows`` (``LoopResult.rows`` or the run's CSV: q, dq, f_normal, the references; the base wrench 0), one
     ``outputs`` + ``step`` per row as in the loop, over the rows the law ran (not the damping stop's)."""
-    from .spatial_study import record_columns
+    from .families.spatial.study import record_columns
     cols = record_columns(n)
     ci = {c: i for i, c in enumerate(cols)}
     rows = np.asarray(rows, dtype=float)
@@ -423,8 +423,8 @@ def ramp_to_start(ctrl, torques, q_goal, guard: Guard) -> float:
 def finish_table(rows: np.ndarray, s) -> Table:
     """The study's Table of the loop's rows: the TCP from the controller's model, qd_norm, cond_position."""
     from .scenarios import arm_functions
-    from .spatial_scenarios import table_plant
-    from .spatial_study import add_derived, record_columns
+    from .families.spatial.scenarios import table_plant
+    from .families.spatial.study import add_derived, record_columns
     n = len(s.theta0)
     cols = record_columns(n)
     data = np.array(rows, dtype=float, copy=True)
@@ -503,7 +503,7 @@ def run(scenario: str, host: str | None = None, sim: bool = False, duration: flo
     import platform
     import datetime
     from .engines import build_dir, result_paths, write_results
-    from .spatial_study import compute_metrics
+    from .families.spatial.study import compute_metrics
     if (host is None) == (not sim):
         raise RobotError("give --host ADDRESS (a robot) or --sim (franka-sim on 127.0.0.1), one of them")
     if law not in ("fmu", "c"):

@@ -1,5 +1,5 @@
 """One run of a scenario (or of an .ssp) on an engine, written with its provenance: what ``rnsfmu run``, the
-reports (``rnsfmu report``, the m0 sweep of ``rnsfmu.spatial_report``) and the robot loop share, below the CLI.
+reports (``rnsfmu report``, the m0 sweep of ``rnsfmu.families.spatial.report``) and the robot loop share, below the CLI.
 
 Engines: ``ENGINES`` maps a name to ``fn(scenario, out_dir, delay=..., progress=..., [ssp=...]) -> Table``:
 ``fmpy`` (default; the scenario's .ssp on the project's fmpy runner, Gauss-Seidel or Jacobi with
@@ -20,7 +20,7 @@ from . import __version__
 from .engines import ResultsNotWritten, build_dir as resolve_build_dir, fmu_guids, metrics as figures, prepare
 from .engines import run_fmpy, run_libcosim, run_reference, to_table, write_results
 from .progress import say
-from .refsim import UnstableRun
+from .sampling import UnstableRun
 from .ssp import SSPRunError
 
 

@@ -249,7 +249,7 @@ class Scenario:
     n_waypoints: int
     trajectory_names: tuple[str, ...]
     w: np.ndarray                   # trajectory parameter vector
-    family: str = "planar"          # "planar" (the paper's studies) or "spatial" (rnsfmu.spatial_scenarios)
+    family: str = "planar"          # "planar" (the paper's studies) or "spatial" (rnsfmu.families.spatial.scenarios)
     n_segments: int = 0             # spatial: slots of the path (``w`` is ``path_parameters(n_segments)``)
     model: np.ndarray | None = None  # the controller's arm model when it differs from the plant's arm
     settings: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))  # the merged TOML entries

@@ -198,7 +198,7 @@ def _valid(scenario: str) -> tuple[dict, tuple[str, ...]]:
             v = {"True": True, "False": False, "true": True, "false": False}.get(r.default)
         values[r.name] = v
     arm = tuple(n[len("model."):] for n in values if n.startswith("model."))
-    # the noise of the family's sensor (planar: rnsfmu.sensor_system): 0 = no noise
+    # the noise of the family's sensor (planar: rnsfmu.families.planar.sensor): 0 = no noise
     values.update({n: 0.0 for n in family_of(load_scenario(scenario)).noise_names})
     return values, arm
 
@@ -773,7 +773,7 @@ def prepare_ssps(scenarios: list[str], build=None, no_build: bool = False,
                 raise SweepError(f"--no-build: {exc}") from None
         else:
             ssp, _ = engines.prepare(s, out_dir=root, fmu_dir=root / "fmus", say=say)
-        if sc in noisy:                 # the system with the family's sensor (planar: rnsfmu.sensor_system)
+        if sc in noisy:                 # the system with the family's sensor (planar: rnsfmu.families.planar.sensor)
             ssp = family_of(s).noisy_ssp(s, root / "fmus", root / "ssp" / "sensor", build=not no_build)
         data = Path(ssp).read_bytes()
         key = hashlib.sha256(data).hexdigest()[:20]

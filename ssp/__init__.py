@@ -1,7 +1,7 @@
 """SSP 1.0 system descriptions and two co-simulation engines, generic (import name ``rnsfmu.ssp``).
 
-Nothing here knows a scenario or a study: the study layer (``rnsfmu.planar_system``,
-``rnsfmu.spatial_system``, ``rnsfmu.engines``) describes its systems as the data of :mod:`.sspxml`
+Nothing here knows a scenario or a study: the study layer (``rnsfmu.families.planar.system``,
+``rnsfmu.families.spatial.system``, ``rnsfmu.engines``) describes its systems as the data of :mod:`.sspxml`
 and turns the signals the runners record into its tables.
 
 * :mod:`.sspxml`: writing and checking .ssd / .ssv / .ssp (SSP 1.0 XSDs);

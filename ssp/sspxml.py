@@ -1,6 +1,6 @@
 """Generic SSP 1.0 writing and checking: system descriptions (.ssd), parameter sets (.ssv), .ssp archives.
 
-Nothing here knows the study; ``rnsfmu.planar_system`` describes the system as the data of
+Nothing here knows the study; ``rnsfmu.families.planar.system`` describes the system as the data of
 this module (:class:`System`, :class:`Component`, :class:`Connector`, :class:`ParameterSet`).
 
 Choices (SSP 1.0, checked against the normative XSDs that fmpy ships in ``fmpy/ssp/schema``):

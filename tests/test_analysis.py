@@ -7,7 +7,8 @@ import pytest
 
 from rnsfmu import analysis as an
 from rnsfmu import analysis_fmu as af
-from rnsfmu import refsim
+from rnsfmu.families.planar import study as refsim
+from rnsfmu.sampling import UnstableRun
 from rnsfmu.scenarios import ScenarioError, load_scenario
 
 K_SAMPLE = 1500          # t = 1.5 s: moving, pressing with 10 N
@@ -175,7 +176,7 @@ def test_stiffness_limit_checked_by_simulation(name):
     assert L.status == "limit" and 1e5 < L.value < 1e7
     assert L.bracket[1] / L.bracket[0] - 1 <= an.RESOLUTION
     refsim.simulate(load_scenario(name, **{"surface.stiffness": 0.9 * L.value}), progress=False)
-    with pytest.raises(refsim.UnstableRun):
+    with pytest.raises(UnstableRun):
         refsim.simulate(load_scenario(name, **{"surface.stiffness": 1.1 * L.value}), progress=False)
 
 

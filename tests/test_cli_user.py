@@ -148,7 +148,8 @@ def _value_text(row):
 
 def _route(name, key, value):
     """What `--set key=value` does first: route the name into the scenario's tables (ScenarioError if unknown)."""
-    from rnsfmu import scenarios, spatial_scenarios
+    from rnsfmu import scenarios
+    from rnsfmu.families.spatial import scenarios as spatial_scenarios
     data = scenarios._data()
     if scenarios.scenario_family(name) == "spatial":
         return spatial_scenarios._apply(scenarios._merge(data["spatial_defaults"], data["scenarios"][name]),

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rnsfmu.plant import PlanarRNSModel
-from rnsfmu.refsim import controller_function, simulate
+from rnsfmu.families.planar.study import controller_function, simulate
 from rnsfmu.scenarios import load_scenario, plant_system
 
 N_STATES = 20

@@ -222,7 +222,7 @@ def test_integral_removes_the_steady_error_of_a_wrong_model(law):
     without the integral (ki = ki_rot = ki_f = 0) the gravity-model error leaves a steady TCP, orientation and
     force error; with the deployable gains the integral removes them (reference engine: the CasADi functions)."""
     from rnsfmu.scenarios import load_scenario
-    from rnsfmu.spatial_study import simulate
+    from rnsfmu.families.spatial.study import simulate
     hold = {"stop_time": 2.0, "t_start": 3.0, **_mass_error()}
     errors = {}
     for on in (False, True):
@@ -251,7 +251,7 @@ def test_fmu_integrators_equal_the_reference(law, panda_fmus, tmp_path):
     reference run to 1e-9 of each column's scale; the FMU's integral_* outputs are its state."""
     from rnsfmu import engines
     from rnsfmu.scenarios import load_scenario
-    from rnsfmu.spatial_study import simulate
+    from rnsfmu.families.spatial.study import simulate
     s = load_scenario(law, stop_time=1.5, **_mass_error())
     ref = simulate(s, progress=False)
     fmu_dir = next(iter(panda_fmus.values())).parent

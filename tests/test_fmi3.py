@@ -95,7 +95,7 @@ class Comp:
 
 
 def _study(name="study1-rns"):
-    from rnsfmu.planar_system import COMPONENTS, connections, fmu_identifiers, parameter_values
+    from rnsfmu.families.planar.system import COMPONENTS, connections, fmu_identifiers, parameter_values
     from rnsfmu.scenarios import load_scenario
     s = load_scenario(name)
     return s, COMPONENTS, fmu_identifiers(s.controller), connections(len(s.theta0)), parameter_values(s)

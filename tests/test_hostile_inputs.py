@@ -21,7 +21,7 @@ from rnsfmu import cli, scenarios
 from rnsfmu.metrics import Table
 from rnsfmu.plant.description import MAX_JOINTS, DescriptionError, from_urdf
 from rnsfmu.scenarios import ScenarioError, load_scenario
-from rnsfmu.planar_system import build_ssp
+from rnsfmu.families.planar.system import build_ssp
 from rnsfmu.ssp import SSPError, archive, runner, sspxml
 
 pytestmark = pytest.mark.filterwarnings("ignore:Duplicate name:UserWarning")

@@ -28,7 +28,7 @@ from fmpy.model_description import read_build_description  # noqa: E402
 
 from rnsfmu.fmu import builder  # noqa: E402
 from test_fmu_docs import live_logger_proxy  # noqa: E402
-from rnsfmu.planar_system import connections  # noqa: E402
+from rnsfmu.families.planar.system import connections
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 

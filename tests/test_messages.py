@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from rnsfmu import cli, report
-from rnsfmu.metrics import compute_metrics
+from rnsfmu.families.planar import report as planar_report
+from rnsfmu.families.planar.study import compute_metrics
 from rnsfmu.plant import DescriptionError, from_urdf
 from rnsfmu.plant.arms import FR3_URDF
-from rnsfmu.refsim import simulate
+from rnsfmu.families.planar.study import simulate
 from rnsfmu.report import Run
 from rnsfmu.scenarios import load_scenario
 
@@ -136,7 +137,7 @@ def figures(monkeypatch):
         fig.tight_layout()
         saved[path.name] = fig
         return path
-    monkeypatch.setattr(report, "save", keep)
+    monkeypatch.setattr(planar_report, "save", keep)
     yield saved
     import matplotlib.pyplot as plt
     for fig in saved.values():
@@ -144,7 +145,7 @@ def figures(monkeypatch):
 
 
 def test_fig5_panels_share_one_y_scale_per_row(short_runs, figures, tmp_path):
-    report.plot_study1(short_runs, ["study1-os", "study1-rns"], tmp_path)
+    planar_report.plot_study1(short_runs, ["study1-os", "study1-rns"], tmp_path)
     fig = figures["fig5_study1_joints.png"]
     axes = np.array(fig.axes).reshape(2, 2)
     for row in axes:
@@ -157,7 +158,7 @@ def test_fig5_panels_share_one_y_scale_per_row(short_runs, figures, tmp_path):
 
 
 def test_fig4_and_fig6_log_panels_start_where_the_data_do(short_runs, figures, tmp_path):
-    report.plot_study1(short_runs, ["study1-os", "study1-rns"], tmp_path)
+    planar_report.plot_study1(short_runs, ["study1-os", "study1-rns"], tmp_path)
     panels = [a for a in figures["fig4_study1_ee.png"].axes + figures["fig6_study1_criteria.png"].axes
               if a.get_yscale() == "log"]
     assert len(panels) == 3             # the two error panels of Fig. 4, the kinetic energy of Fig. 6
@@ -175,7 +176,7 @@ def test_fig4_and_fig6_log_panels_start_where_the_data_do(short_runs, figures, t
 
 
 def test_fig8_null_space_velocity_has_its_unit(short_runs, figures, tmp_path):
-    report.plot_study2(short_runs, ["study2-os", "study2-rns"], tmp_path)
+    planar_report.plot_study2(short_runs, ["study2-os", "study2-rns"], tmp_path)
     fig = figures["fig8_study2_joints.png"]
     lower = [a for a in fig.axes if a.get_yscale() == "log"]
     assert len(lower) == 2 and all(a.get_ylabel() == "null-space velocity [rad/s]" for a in lower)
@@ -183,7 +184,7 @@ def test_fig8_null_space_velocity_has_its_unit(short_runs, figures, tmp_path):
 
 
 def test_the_path_plot_names_its_instants(short_runs, figures, tmp_path):
-    report.plot_study1(short_runs, ["study1-os", "study1-rns"], tmp_path)
+    planar_report.plot_study1(short_runs, ["study1-os", "study1-rns"], tmp_path)
     title = figures["fig4_study1_path.png"]._suptitle.get_text()
     t = short_runs["study1-os"].table["t"]
     idx = np.linspace(0, len(t) - 1, 7).astype(int)
@@ -191,8 +192,8 @@ def test_the_path_plot_names_its_instants(short_runs, figures, tmp_path):
 
 
 def test_study1_90_says_it_is_the_90_deg_arc(short_runs, figures, tmp_path):
-    report.plot_study1(short_runs, ["study1-os-90", "study1-rns-90"], tmp_path, suffix="-90")
-    report.plot_study1(short_runs, ["study1-os", "study1-rns"], tmp_path)
+    planar_report.plot_study1(short_runs, ["study1-os-90", "study1-rns-90"], tmp_path, suffix="-90")
+    planar_report.plot_study1(short_runs, ["study1-os", "study1-rns"], tmp_path)
     for name in ("fig4_study1-90_ee.png", "fig5_study1-90_joints.png", "fig6_study1-90_criteria.png",
                  "fig4_study1-90_path.png"):
         assert figures[name]._suptitle.get_text().startswith("Study 1-90 (90 deg arc)"), name

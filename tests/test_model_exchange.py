@@ -336,7 +336,7 @@ def test_model_description_offers_both_interfaces(fmus, ident):
         if ident == "rnsfmu_plant":
             assert not deps & inputs, o.variable.name
     if ident == "rnsfmu_plant":
-        from rnsfmu.ssp.runner import _feedthrough
+        from rnsfmu.ssp.runner import feedthrough as _feedthrough
         assert not _feedthrough(md)     # the SSP runner's (and libcosim alignment's) view: no algebraic loop
         assert md.numberOfContinuousStates == 6
         by = {d.variable.name: {x.name for x in d.dependencies} for d in md.derivatives}

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rnsfmu import engines, spatial_study
+from rnsfmu import engines
+from rnsfmu.families.spatial import study as spatial_study
 from rnsfmu.plant.arms import arm_description, urdf_arm
 from rnsfmu.plant.description import DescriptionError, panda_urdf_path
 from rnsfmu.scenarios import ScenarioError, load_scenario, scenario_family, scenario_names
@@ -183,7 +184,7 @@ def test_without_redundancy_both_laws_prescribe_the_same_motion(runs, record):
 
 
 def _law_torques(arm: str, kind: str, **params) -> np.ndarray:
-    from rnsfmu.spatial_scenarios import task_controller
+    from rnsfmu.families.spatial.scenarios import task_controller
     s = load_scenario(f"{arm}-{kind}", scenarios_file=FILE)
     ctrl = task_controller(s.arm, kind)
     c = np.array(s.c, dtype=float)

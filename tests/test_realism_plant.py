@@ -612,7 +612,7 @@ def test_fmu_closed_loop_in_fci_mode_equals_the_reference(panda_fmus, tmp_path, 
     column's scale: the plant FMU ticks its robot loop as the reference does."""
     from rnsfmu import engines
     from rnsfmu.scenarios import load_scenario
-    from rnsfmu.spatial_study import simulate
+    from rnsfmu.families.spatial.study import simulate
     s = load_scenario("panda-os", stop_time=0.3, fci_gravity=1)
     ref = simulate(s, progress=False)
     got = engines.run_ssp(engines.pack(s, panda_fmus["rnsfmu_panda_plant"].parent, tmp_path), "gauss-seidel")
@@ -629,7 +629,7 @@ def test_spatial_system_with_a_pass_through_sensor_equals_the_one_without(panda_
     the same table as without it, bit for bit; with a one-sample sensor delay it differs."""
     from rnsfmu import engines
     from rnsfmu.scenarios import load_scenario
-    from rnsfmu.spatial_system import build_spatial_ssp
+    from rnsfmu.families.spatial.system import build_spatial_ssp
     from rnsfmu.fmu.builder import build_fmu
     from rnsfmu.fmu.sensor_model import arm_sensor_spec
     fmu_dir = panda_fmus["rnsfmu_panda_plant"].parent
@@ -649,7 +649,7 @@ def _fci_runs(name, **extra):
     """The study's loop (reference simulation, 0.3 s) with explicit compensation (the law includes g, the plant adds
     nothing) and with the FCI convention (``fci_gravity`` = 1 sets both: the plant adds g of its model, the law
     omits its own), the models agreeing."""
-    from rnsfmu import spatial_study
+    from rnsfmu.families.spatial import study as spatial_study
     from rnsfmu.scenarios import load_scenario
     plain = load_scenario(name, stop_time=0.3)
     fci = load_scenario(name, stop_time=0.3, fci_gravity=1, **extra)

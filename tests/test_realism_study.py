@@ -1,4 +1,4 @@
-"""The realism study's machinery (rnsfmu/realism.py): its draws, its runs, its figures on crafted tables, its table
+"""The realism study's machinery (rnsfmu/families/spatial/realism.py): its draws, its runs, its figures on crafted tables, its table
 and the CLI's refusals. The study itself runs by ``rnsfmu report --realism`` (docs/realism.md)."""
 from __future__ import annotations
 
@@ -8,10 +8,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from rnsfmu import cli, realism
+from rnsfmu import cli
+from rnsfmu.families.spatial import realism
 from rnsfmu.metrics import Table
 from rnsfmu.scenarios import load_scenario
-from rnsfmu.spatial_study import record_columns
+from rnsfmu.families.spatial.study import record_columns
 
 
 def test_draws_are_reproducible_and_within_ten_percent():
@@ -29,7 +30,7 @@ def test_draws_are_reproducible_and_within_ten_percent():
 
 
 def realism_names():
-    from rnsfmu.spatial_scenarios import table_plant
+    from rnsfmu.families.spatial.scenarios import table_plant
     return [p.name for p in table_plant("panda").arm.layout.parameters]
 
 
@@ -69,7 +70,7 @@ def _crafted(s, theta, tau=None):
 
 def test_figures_of_a_crafted_run():
     s = load_scenario("panda-rns", stop_time=15.0)
-    from rnsfmu.spatial_scenarios import table_plant
+    from rnsfmu.families.spatial.scenarios import table_plant
     desc = table_plant("panda").desc
     n = 1501
     theta = np.tile(np.asarray(s.theta0), (n, 1))

@@ -5,9 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from rnsfmu.metrics import compute_metrics
-from rnsfmu.refsim import simulate
-from rnsfmu.report import WIDTH, Run, format_table, plot_path, plot_study1
+from rnsfmu.families.planar.study import compute_metrics
+from rnsfmu.families.planar.study import simulate
+from rnsfmu.report import WIDTH, Run
+from rnsfmu.families.planar.report import format_table, plot_path, plot_study1
 from rnsfmu.scenarios import load_scenario
 
 

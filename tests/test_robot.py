@@ -169,7 +169,7 @@ def test_joint_limit_stops_the_motion_with_damping(scenario):
 
 
 def robot_col(name):
-    from rnsfmu.spatial_study import record_columns
+    from rnsfmu.families.spatial.study import record_columns
     return record_columns(7).index(name)
 
 
@@ -332,7 +332,7 @@ def test_c_law_on_franka_sim_gives_the_fmu_laws_torques(tmp_path):
     doStep per cycle, gives the same torques to 1e-9 N m."""
     python = _sim_or_skip()
     from rnsfmu.metrics import Table
-    from rnsfmu.spatial_study import record_columns
+    from rnsfmu.families.spatial.study import record_columns
     res = robot.run("fr3-rns-deploy", sim=True, duration=2.0, out_dir=tmp_path, law="c", server_python=python,
                     say=None)
     assert res["error"] == "" and not res["safety_stop"], res["error"]

@@ -5,8 +5,10 @@ import numpy as np
 import pytest
 
 from rnsfmu import cli
-from rnsfmu.metrics import Table, record_columns
-from rnsfmu.refsim import UnstableRun, simulate
+from rnsfmu.metrics import Table
+from rnsfmu.families.planar.study import record_columns
+from rnsfmu.sampling import UnstableRun
+from rnsfmu.families.planar.study import simulate
 from rnsfmu.scenarios import ScenarioError, load_scenario, parse_assignment, plant_system, scenario_names
 
 ALL = ["study1-os", "study1-rns", "study1-rns21", "study2-os", "study2-rns", "study1-os-90", "study1-rns-90",

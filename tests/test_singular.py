@@ -18,10 +18,10 @@ import pytest
 import rnsfmu.plant as P
 from rnsfmu.controller import OUTPUTS, Controller
 from rnsfmu.numpy_laws import PlanarArm, law as numpy_law
-from rnsfmu.refsim import controller_function, sample_function, simulate
+from rnsfmu.families.planar.study import controller_function, sample_function, simulate
 from rnsfmu.scenarios import load_scenario, scenario_names
-from rnsfmu import planar_system as study
-from rnsfmu.planar_system import build_ssp
+from rnsfmu.families.planar import system as study
+from rnsfmu.families.planar.system import build_ssp
 from helpers import container_fmu, explicit_parameter_set, simulate_in_child
 
 STRETCHED = [0.0, 0.0, 0.0]

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from helpers import rel
-from rnsfmu import engines, spatial_study
+from rnsfmu import engines
+from rnsfmu.families.spatial import study as spatial_study
 from rnsfmu.controller.path import build_path, path_parameters
 from rnsfmu.controller.spatial_task import SpatialTaskController, matrix_to_rpy
 from rnsfmu.plant import ArmModel

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from helpers import container_fmu, explicit_parameter_set, simulate_in_child
-from rnsfmu import engines, spatial_study
+from rnsfmu import engines
+from rnsfmu.families.spatial import study as spatial_study
 from rnsfmu.scenarios import load_scenario
-from rnsfmu.spatial_system import fmu_identifiers, parameter_values
+from rnsfmu.families.spatial.system import fmu_identifiers, parameter_values
 
 ROOT = Path(__file__).resolve().parents[1]
 FMU_DIR = ROOT / "build" / "fmus"

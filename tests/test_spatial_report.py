@@ -1,4 +1,4 @@
-"""The spatial study's report (rnsfmu/spatial_report.py) and `rnsfmu report --spatial/--sampling/--m0-sweep`.
+"""The spatial study's report (rnsfmu/families/spatial/report.py) and `rnsfmu report --spatial/--sampling/--m0-sweep`.
 
 Short reference runs only (the circle shortened to 1 s, the run stopped 0.3 s after it): ~30 s in all.
 """
@@ -15,7 +15,7 @@ SHORT = {"stop_time": 2.3, "seg1.duration": 1.0}      # one (fast) closed circle
 def runs(tmp_path_factory):
     from rnsfmu.cli import execute
     from rnsfmu.report import Run
-    from rnsfmu.spatial_report import spatial_scenario
+    from rnsfmu.families.spatial.report import spatial_scenario
     out = tmp_path_factory.mktemp("spatial_report")
     runs = {}
     for name in ("panda-rns21", "panda-os-posture"):
@@ -28,7 +28,7 @@ def runs(tmp_path_factory):
 
 def test_format_spatial_table(runs):
     from rnsfmu.report import Run
-    from rnsfmu.spatial_report import WIDTH, circle_drifts, format_spatial_table
+    from rnsfmu.families.spatial.report import WIDTH, circle_drifts, format_spatial_table
     all_runs = dict(runs)
     all_runs["panda-rns-broken"] = Run(runs["panda-rns21"].scenario, None, {}, "unstable run at t = 1 s", math.nan)
     text = format_spatial_table(all_runs, "reference")
@@ -51,7 +51,7 @@ def test_format_spatial_table(runs):
 
 def test_plot_spatial_one_set_per_sampling_period(runs, tmp_path):
     from rnsfmu.report import Run
-    from rnsfmu.spatial_report import plot_spatial
+    from rnsfmu.families.spatial.report import plot_spatial
     r = runs["panda-rns21"]
     fine = dataclasses.replace(r.scenario, name="panda-rns21-0.1ms", sampling_period=1e-4)
     all_runs = dict(runs, **{"panda-rns21-0.1ms": Run(fine, r.table, r.metrics, "", 1.0)})
@@ -64,7 +64,7 @@ def test_plot_spatial_one_set_per_sampling_period(runs, tmp_path):
 
 
 def test_m0_sweep_changes_the_model_only(tmp_path):
-    from rnsfmu.spatial_report import format_m0_table, m0_scenarios, m0_sweep, plot_m0
+    from rnsfmu.families.spatial.report import format_m0_table, m0_scenarios, m0_sweep, plot_m0
     scs = m0_scenarios([10.0, 1e4], [1e-3, 1e-4], overrides=SHORT)
     assert list(scs) == ["panda-rns21-m0=10", "panda-rns21-m0=10000", "panda-rns21-m0=10-0.1ms",
                          "panda-rns21-m0=10000-0.1ms"]
@@ -113,7 +113,7 @@ def test_report_spatial_scenarios_through_the_cli(tmp_path, capsys):
 
 def test_ideal_circle_drift_follows_m0():
     """Ideal resolution: in range(M_Al^T) it tends to the pseudoinverse's as m0 grows; both differ from J_M#."""
-    from rnsfmu.spatial_report import ideal_circle_drift, spatial_scenario
+    from rnsfmu.families.spatial.report import ideal_circle_drift, spatial_scenario
     s = spatial_scenario("panda-rns21", SHORT)
     d_j = ideal_circle_drift(s, "J", h=1e-2)
     d_mal = ideal_circle_drift(s, "M_Al", h=1e-2)

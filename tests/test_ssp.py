@@ -17,12 +17,12 @@ import pytest
 from lxml import etree
 
 from rnsfmu.scenarios import load_scenario, scenario_names
-from rnsfmu import planar_system as study
+from rnsfmu.families.planar import system as study
 from rnsfmu.engines import run_ssp, run_ssp_libcosim
-from rnsfmu.planar_system import build_ssp
+from rnsfmu.families.planar.system import build_ssp
 from rnsfmu.ssp import SSPError, SSPRunError, runner, sspxml
 
-SCENARIOS = scenario_names("planar")       # the spatial scenarios have their own system (rnsfmu.spatial_study)
+SCENARIOS = scenario_names("planar")       # the spatial scenarios have their own system (rnsfmu.families.spatial.study)
 TOL = 1e-9
 
 
@@ -44,7 +44,7 @@ _ref_cache: dict = {}
 
 
 def reference(name, delay):
-    from rnsfmu.refsim import simulate
+    from rnsfmu.families.planar.study import simulate
     key = (name, delay)
     if key not in _ref_cache:
         _ref_cache[key] = simulate(load_scenario(name), delay=delay, progress=False)
@@ -153,7 +153,7 @@ def test_option_parameter_reaches_every_engine(fmu_dir, tmp_path):
     with zipfile.ZipFile(path) as z:
         ssv = z.read("resources/controller.ssv").decode()
     assert re.search(r'<ssv:Parameter name="fb_mode">\s*<ssv:Integer value="1"/>', ssv)
-    from rnsfmu.refsim import simulate
+    from rnsfmu.families.planar.study import simulate
     base = simulate(load_scenario("study1-rns", stop_time=0.5), delay=True, progress=False)
     for table, delay in ((run_ssp(path, "gauss-seidel"), False), (run_ssp(path, "jacobi"), True),
                          (run_ssp_libcosim(path), True)):
@@ -297,7 +297,7 @@ def test_libcosim_reports_fmu_error(fmu_dir, tmp_path):
 
 def test_cli_engine_functions(fmu_dir, tmp_path):
     """run_fmpy / run_libcosim take the CLI's (scenario, out_dir, delay=..., progress=...) and return the Table."""
-    from rnsfmu.refsim import simulate
+    from rnsfmu.families.planar.study import simulate
     from rnsfmu.engines import run_fmpy, run_libcosim
     s = load_scenario("study1-rns", stop_time=0.2)
     for delay in (False, True):

@@ -7,8 +7,9 @@ import functools
 import numpy as np
 import pytest
 
-from rnsfmu.metrics import compute_metrics
-from rnsfmu.refsim import UnstableRun, simulate
+from rnsfmu.families.planar.study import compute_metrics
+from rnsfmu.sampling import UnstableRun
+from rnsfmu.families.planar.study import simulate
 from rnsfmu.scenarios import load_scenario
 
 STUDY1 = ["study1-os", "study1-rns", "study1-rns21", "study1-os-90", "study1-rns-90", "study1-rns21-90"]

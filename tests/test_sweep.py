@@ -257,7 +257,7 @@ def test_model_override_reaches_only_the_controller():
     assert load_scenario("study1-rns", **{"model.link1.com_x": 0.5}).model is None
     with pytest.raises(ScenarioError, match="unknown parameter"):
         load_scenario("study1-rns", **{"model.surface.radius": 1.0})
-    from rnsfmu.refsim import simulate
+    from rnsfmu.families.planar.study import simulate
     with pytest.raises(ScenarioError, match="fmpy"):
         simulate(s, progress=False)
     assert any(r.name == "model.link1.com_x" for r in cli.settable("study1-rns"))
@@ -294,7 +294,7 @@ def test_noise_sweep_through_the_sensor_fmu(tmp_path):
     """noise.* names put the sensor FMU between plant and controller: zero noise = the system without it, run
     for run; noise of std 0.2 N on f_meas is there in the signals (the sensor's output minus the plant's force);
     the noise is seeded (each run its own seed, recorded)."""
-    from rnsfmu import sensor_system
+    from rnsfmu.families.planar import sensor as sensor_system
     from rnsfmu.ssp import simulate, sspxml
     out = tmp_path / "noise"
     sweep(["study1-os"], ["noise.f_std=[0,0.2]"], out, samples=1, kind="grid", workers=2, progress=False)

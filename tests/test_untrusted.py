@@ -27,7 +27,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:Duplicate name:UserWarning")
 from helpers import write_zip, zip_members
 from rnsfmu import cli
 from rnsfmu.scenarios import ScenarioError, load_scenario
-from rnsfmu.planar_system import build_ssp
+from rnsfmu.families.planar.system import build_ssp
 from rnsfmu.ssp import SSPError, SSPRunError, archive, runner
 
 PLANT_FMU = "resources/rnsfmu_plant.fmu"
@@ -242,7 +242,7 @@ def test_a_run_that_fails_in_the_fmus_exits_1_with_one_line(assignment, fmus, tm
 
 def test_a_run_failing_before_its_first_row_gives_an_empty_table(base):
     from types import SimpleNamespace
-    from rnsfmu.planar_system import table
+    from rnsfmu.families.planar.system import table
     raw = runner.simulate(base, stop=0.002)
     t = table(SimpleNamespace(time=raw.time[:0], columns=raw.columns, data=raw.data[:0], parameters=raw.parameters))
     assert len(t) == 0 and t.columns[0] == "t"

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from ...family import Family
 from ...fmu.flex_models import flex_specs
-from ...metrics import compute_metrics as planar_metrics
+from ..planar.study import compute_metrics as planar_metrics
 from ...scenarios import load_scenario
 from ...settable import Settable, text
 from .. import planar

@@ -7,7 +7,7 @@ the springs and dampers to the world) and whose controller is ``controller.flex.
 options ``base_model``, ``k_bd``, ``base_damping_target`` after laws.py's parameters). The base starts at
 rest at its springs' rest position.
 
-The reference simulation is ``rnsfmu.refsim``'s (same time grid, zero-order hold, delay rule) with the
+The reference simulation is ``rnsfmu.families.planar.study``'s (same time grid, zero-order hold, delay rule) with the
 flexible plant (state [p_B; theta; V_B; theta_dot]) and the controller fed with the plant's spring-damper force
 (``base_force``), base position and velocity. Its Table has ``refsim``'s columns (``ee_*`` the world EE,
 ``base_force_*`` the force of B on link 1) and ``FLEX_COLUMNS``.
@@ -23,12 +23,14 @@ import numpy as np
 
 from ...controller.flex import FlexController, flex_parameters
 from ...controller.trajectory import build_trajectory, trajectory_parameters
-from ...metrics import Table, at, compute_metrics as planar_metrics, record_columns
+from ...metrics import Table, at
+from ..planar.study import compute_metrics as planar_metrics, record_columns
 from ...plant import paper_arm
 from ...plant.description import DescriptionError
 from ...plant.flexbase import FlexBasePlant
 from ...plant.parameters import check_values
-from ...refsim import hold_and_step, nullspace_function, planar_row, sample_loop, simulate as simulate_fixed
+from ..planar.study import hold_and_step, nullspace_function, planar_row, simulate as simulate_fixed
+from ...sampling import sample_loop
 from ...scenarios import ScenarioError, apply_overrides, load_scenario, number, resolve_tables
 
 FLEX_PLANT_KEYS = ("base.stiffness", "base.damping")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ... import planar_system
+from ..planar import system as planar_system
 from ...metrics import Table
 from ...ssp.sspxml import SSPError
 from .study import FLEX_COLUMNS, FLEX_CONTROLLER_FMU, FLEX_PLANT_FMU

@@ -1,16 +1,16 @@
 """The planar family: the paper's 3R arm in its plane (studies 1 and 2; docs/planar-study.md).
 
-Its modules are still at the package's top (others edit them): scenarios (``rnsfmu.scenarios``, which resolves
-the ``[defaults]`` tables), the system (``rnsfmu.planar_system``, with the sensor of ``rnsfmu.sensor_system``),
-the reference simulation (``rnsfmu.refsim``), the figures (``rnsfmu.metrics``) and the report
-(``rnsfmu.report``). ``FAMILY`` delegates to them; ``settable`` lists the names ``--set`` accepts.
+Its modules: the system (``system``: trajectory -> controller <-> plant as SSP, and a run's signals -> its table;
+``sensor``: the same with the noise sensor), the reference simulation and the figures (``study``), the report
+(``report``: the table beside the paper's figures, Figs. 4-8). Its scenarios are the ``[defaults]`` tables that
+``rnsfmu.scenarios`` resolves (``resolve_planar``). ``FAMILY`` delegates to them; ``settable`` lists the names
+``--set`` accepts.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ... import metrics as planar_metrics
-from ... import planar_system, refsim, report, sensor_system
+from . import report, sensor, study, system
 from ...controller.laws import controller_parameters
 from ...controller.trajectory import trajectory_parameters
 from ...family import Family
@@ -67,9 +67,9 @@ def settable(s, extra=()) -> list[Settable]:
 class Planar(Family):
     name = "planar"
     title = "planar (the paper's 3R arm)"
-    modules = ("rnsfmu.scenarios", "rnsfmu.planar_system", "rnsfmu.sensor_system", "rnsfmu.refsim",
-               "rnsfmu.metrics", "rnsfmu.report")
-    noise_names = sensor_system.NOISE_NAMES
+    modules = ("rnsfmu.families.planar.system", "rnsfmu.families.planar.sensor", "rnsfmu.families.planar.study",
+               "rnsfmu.families.planar.report", "rnsfmu.scenarios")
+    noise_names = sensor.NOISE_NAMES
 
     def resolve(self, name, raw, overrides):
         return resolve_planar(name, raw, overrides)
@@ -81,23 +81,23 @@ class Planar(Family):
         return all_specs()
 
     def pack(self, scenario, fmu_dir, out_dir):
-        return planar_system.build_ssp(scenario, fmu_dir, out_dir)
+        return system.build_ssp(scenario, fmu_dir, out_dir)
 
     def noisy_ssp(self, scenario, fmu_dir, out_dir, build=True):
         if build:
-            sensor_system.build_sensor_fmu(fmu_dir, len(scenario.theta0))
-        return sensor_system.build_noisy_ssp(scenario, fmu_dir, out_dir)
+            sensor.build_sensor_fmu(fmu_dir, len(scenario.theta0))
+        return sensor.build_noisy_ssp(scenario, fmu_dir, out_dir)
 
     def reference(self, scenario, delay=None, progress=True):
-        return refsim.simulate(scenario, delay=delay, progress=progress)
+        return study.simulate(scenario, delay=delay, progress=progress)
 
     def table(self, raw, scenario=None):
-        return planar_system.table(raw)
+        return system.table(raw)
 
     def metrics(self, table, scenario=None):
         if scenario is None:
-            return planar_metrics.compute_metrics(table)
-        return planar_metrics.compute_metrics(table, kind=scenario.controller,
+            return study.compute_metrics(table)
+        return study.compute_metrics(table, kind=scenario.controller,
                                               half_cycle_time=scenario.half_cycle_time)
 
     def recognizes(self, raw):

@@ -1,11 +1,10 @@
 """The spatial family: any serial URDF arm (the Panda, the FR3, ``--urdf``) with a 6-D pose task and the wiping
 path (docs/spatial-study.md).
 
-Its modules are still at the package's top (others edit them): scenarios (``rnsfmu.spatial_scenarios``, the
-``[spatial_defaults]`` tables), the system (``rnsfmu.spatial_system``, with the optional sensor FMU), the
-reference simulation and figures (``rnsfmu.spatial_study``) and the report (``rnsfmu.spatial_report``).
-``FAMILY`` delegates to them; ``settable`` lists the names ``--set`` accepts; ``file_scenario`` is what the
-figures need of a scenario, read off the run of a bare .ssp.
+Its modules: scenarios (``scenarios``, the ``[spatial_defaults]`` tables), the system (``system``, with the
+optional sensor FMU), the reference simulation and figures (``study``), the report (``report``) and the realism
+study (``realism``: ``rnsfmu report --realism``). ``FAMILY`` delegates to them; ``settable`` lists the names
+``--set`` accepts; ``file_scenario`` is what the figures need of a scenario, read off the run of a bare .ssp.
 """
 from __future__ import annotations
 
@@ -13,14 +12,14 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ... import spatial_report, spatial_study, spatial_system
+from . import report as spatial_report, study as spatial_study, system as spatial_system
 from ...controller.path import N_SEGMENTS, path_parameters
 from ...family import Family
 from ...fmu.sensor_model import arm_sensor_parameters, arm_sensor_spec
 from ...fmu.spatial_models import arm_specs
 from ...plant.arms import arm_description, resolve_arm
 from ...settable import Settable, setting_rows, text
-from ...spatial_scenarios import PATH_KEYS, SETTINGS, parameter_names, resolve_spatial, table_plant, task_controller
+from .scenarios import PATH_KEYS, SETTINGS, parameter_names, resolve_spatial, table_plant, task_controller
 from ...ssp import SSPError
 
 PATH_INFO = {"segments": ("", "the path's segments, a list of tables {kind, duration, a, b, angle_deg}: only in a "
@@ -91,7 +90,8 @@ class Spatial(Family):
     name = "spatial"
     title = "spatial (a 6-D pose task)"
     defaults = "spatial_defaults"
-    modules = ("rnsfmu.spatial_scenarios", "rnsfmu.spatial_system", "rnsfmu.spatial_study", "rnsfmu.spatial_report")
+    modules = ("rnsfmu.families.spatial.scenarios", "rnsfmu.families.spatial.system", "rnsfmu.families.spatial.study",
+               "rnsfmu.families.spatial.report", "rnsfmu.families.spatial.realism")
     analysis_refusal = ("is spatial: the linear analysis is of the planar studies' sampled loop (its task frame and "
                         "2-D mobility tensors); run it on a planar scenario")
 

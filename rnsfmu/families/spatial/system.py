@@ -12,7 +12,7 @@ a delay of whole samples); the base wrench goes directly. All its parameters 0: 
 Gauss-Seidel (the runner orders the feedthrough sensor after the plant); under Jacobi (``delay``, libcosim) every
 connection waits one step, so the sensor adds one sample to the loop.
 ``table(raw, scenario)`` turns a run's recorded signals ('component.variable') into the Table of
-``rnsfmu.spatial_study`` (same columns and semantics as its reference simulation).
+``rnsfmu.families.spatial.study`` (same columns and semantics as its reference simulation).
 """
 from __future__ import annotations
 
@@ -20,14 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .fmu.sensor_model import arm_sensor_identifier
-from .fmu.spatial_models import identifiers
-from .fmu.wiring import spatial_connections
-from .metrics import Table
-from .spatial_scenarios import table_plant
-from .spatial_study import add_derived, record_columns
-from .ssp import sspxml
-from .ssp.sspxml import SSPError
+from ...fmu.sensor_model import arm_sensor_identifier
+from ...fmu.spatial_models import identifiers
+from ...fmu.wiring import spatial_connections
+from ...metrics import Table
+from .scenarios import table_plant
+from .study import add_derived, record_columns
+from ...ssp import sspxml
+from ...ssp.sspxml import SSPError
 
 COMPONENTS = ("path", "controller", "plant")
 XYZ = "xyz"

@@ -29,15 +29,15 @@ from types import MappingProxyType
 
 import numpy as np
 
-from .controller.laws import KINDS
-from .controller.path import N_SEGMENTS, path_parameters
-from .controller.spatial_task import SpatialTaskController, matrix_to_rpy
-from .plant.arms import arm_description, resolve_arm
-from .plant.description import DescriptionError
-from .plant.table import TablePlant
-from .fmu.sensor_model import ARM_SENSOR_NAMES, arm_sensor_values
-from .scenarios import (MAX_SAMPLES, SINGULAR_SV, Scenario, ScenarioError, arm_functions, boolean, check_parameters,
-                        number, numbers, readonly, steps)
+from ...controller.laws import KINDS
+from ...controller.path import N_SEGMENTS, path_parameters
+from ...controller.spatial_task import SpatialTaskController, matrix_to_rpy
+from ...plant.arms import arm_description, resolve_arm
+from ...plant.description import DescriptionError
+from ...plant.table import TablePlant
+from ...fmu.sensor_model import ARM_SENSOR_NAMES, arm_sensor_values
+from ...scenarios import (MAX_SAMPLES, SINGULAR_SV, Scenario, ScenarioError, arm_functions, boolean, check_parameters,
+                          number, numbers, readonly, steps)
 
 SETTINGS = ("description", "arm", "controller", "stop_time", "sampling_period", "substep", "delay", "theta0",
             "theta0_deg", "theta_dot0")
@@ -226,7 +226,7 @@ def resolve_spatial(name: str, raw: dict, overrides: dict) -> Scenario:
     assert n_samples <= MAX_SAMPLES
     settings = {k: raw[k] for k in SETTINGS if k in raw}
     settings.update({k: copy.deepcopy(raw[k]) for k in ("controller_parameters", "path", "plant", "model")})
-    if "sensor" in raw:                     # the sensor FMU between plant and controller (rnsfmu.spatial_system)
+    if "sensor" in raw:                     # the sensor FMU between plant and controller (rnsfmu.families.spatial.system)
         if not isinstance(raw["sensor"], dict):
             raise ScenarioError(f"scenario {name!r}: sensor must be a table of sensor parameters, got {raw['sensor']!r}")
         try:

@@ -1,7 +1,7 @@
 """The planar studies' system: trajectory -> controller <-> plant, written from the scenario data.
 
 The study layer's use of the generic SSP writer and runners (``rnsfmu.ssp``), which know no scenario;
-the spatial study's counterpart is ``rnsfmu.spatial_system``.
+the spatial study's counterpart is ``rnsfmu.families.spatial.system``.
 
 ``build_ssp(scenario, fmu_dir, out_dir)`` reads the scenario with ``load_scenario`` (the one
 source of every number), the three FMUs' interfaces from their ``modelDescription.xml``, and
@@ -15,7 +15,7 @@ packs ``<out_dir>/<scenario>.ssp``::
 The data flow (``connections``): trajectory x_des, v_des, a_des, f_des -> controller; plant
 theta[k], theta_dot[k], f_normal (-> f_meas), base_force_* -> controller; controller tau[k] ->
 plant. ``table(raw)`` turns a run's recorded signals into the reference simulation's
-:class:`rnsfmu.metrics.Table` (same columns, same semantics as ``rnsfmu.refsim``).
+:class:`rnsfmu.metrics.Table` (same columns, same semantics as ``rnsfmu.families.planar.study``).
 """
 from __future__ import annotations
 
@@ -23,12 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .fmu.wiring import planar_connections
-from .metrics import Table, record_columns
-from .refsim import nullspace_function
-from .scenarios import load_scenario, plant_system
-from .ssp import sspxml
-from .ssp.sspxml import SSPError
+from ...fmu.wiring import planar_connections
+from ...metrics import Table
+from .study import record_columns
+from .study import nullspace_function
+from ...scenarios import load_scenario, plant_system
+from ...ssp import sspxml
+from ...ssp.sspxml import SSPError
 
 COMPONENTS = ("trajectory", "controller", "plant")          # data-flow order, also the SSD's element order
 TRAJECTORY_FMU = "rnsfmu_trajectory"
@@ -93,7 +94,7 @@ def table(raw, arm: str = "paper3r"):
     its inputs at t_k) and every input as set at t_k (so ``plant.tau[k]`` is the torque applied
     over [t_k, t_{k+1}]), plus ``parameters`` {component: {name: value}} as applied.
     The null-space norms are computed from theta, theta_dot with the plant's arm parameters,
-    exactly as ``rnsfmu.refsim`` does.
+    exactly as ``rnsfmu.families.planar.study`` does.
     """
     ps = plant_system(arm)
     n, axes = ps.n, ["xyz"[i] for i in ps.desc.plane]

@@ -1,6 +1,6 @@
 """The planar system with measurement noise: trajectory -> controller <-> sensor <-> plant.
 
-The same system as ``rnsfmu.planar_system`` with the sensor FMU (``rnsfmu.fmu.sensor_model``, ``rnsfmu_sensor``)
+The same system as ``rnsfmu.families.planar.system`` with the sensor FMU (``rnsfmu.fmu.sensor_model``, ``rnsfmu_sensor``)
 on the plant's theta_dot[k] and f_normal before they reach the controller (theta[k] and base_force_* go
 directly). Its parameters ``noise.theta_dot_std``, ``noise.f_std``, ``noise.seed`` default to 0: the system
 then runs exactly as the one without the sensor. ``rnsfmu sweep`` packs it when a sweep varies a ``noise.``
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .planar_system import find_fmus, connections, fmu_identifiers, pack
-from .scenarios import plant_system
+from .system import find_fmus, connections, fmu_identifiers, pack
+from ...scenarios import plant_system
 
 NOISE_NAMES = ("noise.theta_dot_std", "noise.f_std", "noise.seed")
 
@@ -29,17 +29,17 @@ def sensor_connections(n: int, axes=("x", "z")) -> list[tuple[str, str, str, str
 
 
 def build_sensor_fmu(fmu_dir, n: int = 3) -> Path:
-    from .fmu.builder import build_fmu
-    from .fmu.sensor_model import sensor_spec
+    from ...fmu.builder import build_fmu
+    from ...fmu.sensor_model import sensor_spec
     return build_fmu(sensor_spec(n), Path(fmu_dir))
 
 
 def build_noisy_ssp(scenario, fmu_dir, out_dir) -> Path:
     """``<out_dir>/<scenario name>.ssp`` of a resolved planar scenario with the sensor (its FMUs in ``fmu_dir``)."""
-    from .fmu.sensor_model import SENSOR_FMU
+    from ...fmu.sensor_model import SENSOR_FMU
     s = scenario
     if s.family != "planar":
-        from .scenarios import ScenarioError
+        from ...scenarios import ScenarioError
         raise ScenarioError(f"scenario {s.name!r}: measurement noise (noise.*) is for the planar scenarios only")
     ids = dict(fmu_identifiers(s.controller))
     ids = {"trajectory": ids["trajectory"], "controller": ids["controller"], "sensor": SENSOR_FMU,

@@ -75,7 +75,7 @@ class RunSpec:
 def inertial_draws(draws: int, seed: int = 19, error: float = ERROR, arm: str = "panda") -> list[dict]:
     """``draws`` sets of model.NAME overrides: each link's mass, CoM x/y/z and inertia tensor (one factor) times
     an independent uniform factor in [1 - error, 1 + error]."""
-    from .spatial_scenarios import table_plant
+    from .scenarios import table_plant
     lay = table_plant(arm).arm.layout
     names, values = [p.name for p in lay.parameters], lay.values
     n = table_plant(arm).n
@@ -117,8 +117,8 @@ def run_specs(draws: int = 20, seed: int = 19, laws=LAWS, conditions=CONDITIONS,
 
 def run_figures(table, s) -> dict[str, float]:
     """The study's figures of one run (module docstring) from its Table and resolved scenario ``s``."""
-    from .spatial_scenarios import table_plant
-    from .spatial_study import compute_metrics
+    from .scenarios import table_plant
+    from .study import compute_metrics
     plant = table_plant(s.arm)
     desc = plant.desc
     m = compute_metrics(table, s)
@@ -156,8 +156,8 @@ def done(fig: dict) -> bool:
 
 def run_one(spec: RunSpec, engine: str = "reference") -> dict:
     """One run: its figures (or its error) as a row."""
-    from .refsim import UnstableRun
-    from .scenarios import load_scenario
+    from ...sampling import UnstableRun
+    from ...scenarios import load_scenario
     ov = dict(spec.overrides)
     delay = bool(ov.pop("delay", False))
     row = {"law": spec.law, "scenario": spec.scenario, "condition": spec.condition, "draw": spec.draw,
@@ -166,10 +166,10 @@ def run_one(spec: RunSpec, engine: str = "reference") -> dict:
     try:
         s = load_scenario(spec.scenario, **ov)
         if engine == "reference":
-            from .spatial_study import simulate
+            from .study import simulate
             table = simulate(s, delay=delay, progress=False)
         else:                        # the FMUs were built before the study (run_study); each run its own .ssp
-            from .engines import build_dir, pack, run_ssp
+            from ...engines import build_dir, pack, run_ssp
             with tempfile.TemporaryDirectory(prefix="rnsfmu-realism-") as tmp:
                 table = run_ssp(s, "jacobi" if delay else "gauss-seidel", ssp=pack(s, build_dir() / "fmus", tmp))
         row.update(run_figures(table, s))
@@ -202,8 +202,8 @@ def run_study(out_dir, draws: int = 20, seed: int = 19, engine: str = "reference
     rows = list(have.values())
     say(f"realism: {len(specs)} runs to do ({len(rows)} kept), engine {engine}, {workers} worker(s)")
     if engine != "reference" and specs:              # build (or reuse) the FMUs once, the sensor's among them
-        from .engines import build_dir, ensure_fmus
-        from .scenarios import load_scenario
+        from ...engines import build_dir, ensure_fmus
+        from ...scenarios import load_scenario
         by_arm = {load_scenario(sp.scenario).arm: sp.scenario for sp in specs}    # the laws of an arm share them
         for name in by_arm.values():
             ensure_fmus(load_scenario(name, **SENSOR), build_dir() / "fmus",

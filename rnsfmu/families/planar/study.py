@@ -39,28 +39,21 @@ quantity; it carries the rows up to and including the offending sample (``.table
 from __future__ import annotations
 
 import functools
+import math
 import time
 
 import casadi as ca
 import numpy as np
 
-from .controller.laws import Controller
-from .controller.trajectory import build_trajectory
-from .metrics import Table, record_columns
-from .plant import PlanarRNSModel
-from .progress import Progress
-from .scenarios import Scenario, plant_system
-
-MAX_QD = 1.0e3      # rad/s
-MAX_TAU = 1.0e7     # N m
+from ...controller.laws import Controller
+from ...controller.trajectory import build_trajectory
+from ...metrics import Table, at
+from ...plant import PlanarRNSModel
+from ...sampling import sample_loop
+from ...scenarios import Scenario, plant_system
 
 
-class UnstableRun(RuntimeError):
-    """The run diverged; ``.time``, ``.quantity`` and the partial ``.table`` say where and how."""
 
-    def __init__(self, message: str, time: float, quantity: str, table: Table | None = None):
-        super().__init__(message)
-        self.time, self.quantity, self.table = time, quantity, table
 
 
 @functools.lru_cache(maxsize=None)
@@ -150,7 +143,7 @@ def simulate(scenario: Scenario, delay: bool | None = None, progress: bool = Tru
     """
     s = scenario
     if s.model is not None:
-        from .scenarios import ScenarioError
+        from ...scenarios import ScenarioError
         raise ScenarioError(f"scenario {s.name!r}: the reference simulation runs the controller on the plant's own "
                             f"arm model; a model.NAME override (model error) needs --engine fmpy")
     delay = s.delay if delay is None else bool(delay)
@@ -166,61 +159,8 @@ def simulate(scenario: Scenario, delay: bool | None = None, progress: bool = Tru
                        progress=progress, label=label)
 
 
-def sample_loop(s, columns: list[str], n: int, delay: bool, x0, sample, record=None, finish=None,
-                progress: bool = True, label: str | None = None) -> Table:
-    """The sampling loop of every reference simulation (planar, spatial, flexible base): the module docstring's
-    time grid, zero-order hold and delay rule, N + 1 rows of ``columns``.
-
-    ``sample(x, tau_prev, tau_cmd_prev, use_previous, t) -> (row, x_next, tau, tau_cmd)``: one sample interval
-    (a family's ``sample_function`` with its scenario arguments bound); ``x0`` the plant state at t_0.
-    ``record(data_k, row)`` writes the row into ``data_k`` (the table's row k, t already set; default: the
-    columns after t); ``finish(data)`` completes the rows in place (the partial ones of an unstable run too).
-    Raises ``UnstableRun`` (with the partial table) when the run diverges.
-    """
-    N, T = s.n_samples, s.sampling_period
-    data = np.full((N + 1, len(columns)), np.nan)
-    x = x0
-    tau_prev = ca.DM.zeros(n)          # the torque applied over [t_{k-1}, t_k]; zero before t_0
-    tau_cmd_prev = ca.DM.zeros(n)
-    i_qd = slice(1 + n, 1 + 2 * n)
-    i_cmd = columns.index("tau_cmd[1]")
-    with Progress(N + 1, label=label or s.name, enabled=progress) as bar:
-        for k in range(N + 1):
-            t = k * T
-            use_prev = 1.0 if (delay and k > 0) else 0.0
-            row, x_next, tau, tau_cmd = sample(x, tau_prev, tau_cmd_prev, use_prev, t)
-            data[k, 0] = t
-            if record is None:
-                data[k, 1:] = np.asarray(row).ravel()
-            else:
-                record(data[k], row)
-            reason = _instability(data[k], columns, i_qd, i_cmd, n, np.asarray(x_next).ravel() if k < N else None)
-            if reason is not None:
-                part = data[:k + 1].copy()
-                if finish is not None:
-                    finish(part)
-                raise UnstableRun(f"{s.name}: unstable run at t = {t:.4f} s: {reason}", t, reason,
-                                  Table(columns, part))
-            x, tau_prev, tau_cmd_prev = x_next, tau, tau_cmd
-            bar.update(k + 1)
-    if finish is not None:
-        finish(data)
-    return Table(columns, data)
 
 
-def _instability(row, columns, i_qd, i_cmd, n, x_next):
-    if not np.all(np.isfinite(row)):
-        bad = [columns[i] for i in np.flatnonzero(~np.isfinite(row))]
-        return f"non-finite {', '.join(bad[:4])}{' ...' if len(bad) > 4 else ''}"
-    qd = float(np.linalg.norm(row[i_qd]))
-    if qd > MAX_QD:
-        return f"|theta_dot| = {qd:.4g} rad/s > {MAX_QD:g}"
-    tau = float(np.max(np.abs(row[i_cmd:i_cmd + n])))
-    if tau > MAX_TAU:
-        return f"|tau| = {tau:.4g} N m > {MAX_TAU:g}"
-    if x_next is not None and not np.all(np.isfinite(x_next)):
-        return "non-finite plant state after the sample interval"
-    return None
 
 
 def run(scenario: Scenario, out_dir=None, delay: bool | None = None, progress: bool = True) -> Table:
@@ -233,3 +173,108 @@ def timed(scenario: Scenario, **opts) -> tuple[Table, float]:
     t0 = time.perf_counter()
     table = simulate(scenario, **opts)
     return table, time.perf_counter() - t0
+
+
+def record_columns(n: int = 3, axes=("x", "z")) -> list[str]:
+    a, b = axes
+    cols = ["t"] + [f"theta[{i}]" for i in range(1, n + 1)] + [f"theta_dot[{i}]" for i in range(1, n + 1)]
+    cols += [f"ee_{a}", f"ee_{b}", "f_normal", f"base_force_{a}", f"base_force_{b}"]
+    cols += [f"tau[{i}]" for i in range(1, n + 1)] + [f"tau_cmd[{i}]" for i in range(1, n + 1)]
+    cols += ["cond_mobility", "cond_coupling", "kinetic_energy", "x", "v", "force_error", f"F_B_{a}", f"F_B_{b}"]
+    cols += ["x_des", "v_des", "a_des", "f_des", "qd_norm", "nullspace_J", "nullspace_MAl", "nullspace_JM"]
+    return cols
+
+
+# The null-space velocity and fit window used for each controller (see NULLSPACE_NOTE).
+NULLSPACE_COLUMN = {"rns": "nullspace_MAl", "os": "nullspace_J"}     # nullspace_qd_* [rad/s]
+
+
+DECAY_COLUMN = {"rns": "nullspace_MAl", "os": "nullspace_JM"}         # nullspace_decay_rate
+
+
+NOISE_FLOOR = 1e-8            # relative to the initial value: samples below it are left out of the fit
+
+
+NULLSPACE_NOTE = """\
+Null-space velocity of study 2 (the figure each controller's damping acts on; K = k_null):
+* RNS-C, (23): y = (I - M_Al^+ M_Al) theta_dot, Euclidean norm (``nullspace_MAl``). The closed
+  loop is theta_dd = theta_dd_p + P(-K theta_dot) with P theta_dd_p = 0 and P orthogonal, so
+  y^T P_dot y = 0 and d|y|/dt = -K |y| up to terms in (I - P) theta_dot (tiny here).
+* OS-C, (6): y = (I - J_M# J) theta_dot (J_M# the dynamically consistent inverse), in the
+  kinetic-energy metric |y|_M = sqrt(y^T M y) (``nullspace_JM``): by the skew symmetry of
+  M_dot - 2C, d/dt(y^T M y / 2) = -K y^T M y up to terms in J theta_dot, so this norm decays at K,
+  while the Euclidean |(I - J^+ J) theta_dot| of the same run decays at 0.5 .. 1.7 1/s, reaching K
+  only after ~4 s (measured). With the EE held, the J- and M_Al-null-space Euclidean norms both
+  equal |theta_dot| to ~1e-6 m0 being large, so choosing between those two does not matter; the
+  metric does.
+nullspace_qd_0/_1s/_end are Euclidean norms in rad/s (OS-C: |(I - J^+ J) theta_dot|); the decay
+rate is minus the least-squares slope of log(norm) over the whole run (both norms are
+exponential from t = 0 at this rate within 0.2 %), samples below NOISE_FLOOR times the initial
+value left out (none in the studies: the norms end near 5e-3)."""
+
+
+def compute_metrics(table: Table, kind: str | None = None, half_cycle_time: float | None = None,
+                    study2: bool | None = None, force_settle_time: float = 1.0) -> dict[str, float]:
+    """The figures of design page Sec. 7 (SI units, plain floats).
+
+    ``kind`` ("rns"/"os") picks the null-space velocity of study 2 (NULLSPACE_COLUMN; default: "rns" if the
+    F_B columns are non-zero, else "os"); ``half_cycle_time`` defaults to the first time
+    |x_des| is largest (or the middle of the run when x_des is identically 0); ``study2`` (the null-space
+    figures) defaults to "x_des and f_des are identically zero".
+    """
+    t = table["t"]
+    qd = table.group("theta_dot")
+    qd_norm = np.linalg.norm(qd, axis=1)
+    x_des = table["x_des"]
+    if half_cycle_time is None:
+        half_cycle_time = float(t[int(np.argmax(np.abs(x_des)))]) if np.any(x_des != 0) else float(
+            0.5 * (t[0] + t[-1]))
+    i_pk = int(np.argmax(qd_norm))
+    f_err = np.abs(table["f_des"] - table["f_normal"])
+    after = t >= force_settle_time - 1e-9
+    tau = table.group("tau")
+    ke = table["kinetic_energy"]
+    m = {
+        "peak_qd_norm": float(qd_norm[i_pk]),
+        "peak_qd_time": float(t[i_pk]),
+        "residual_qd_norm": float(qd_norm[-1]),
+        "half_cycle_qd_norm": at(t, qd_norm, half_cycle_time),
+        "max_tangential_error": float(np.max(np.abs(x_des - table["x"]))),
+        "max_force_error": float(np.max(f_err)),
+        "max_force_error_after_1s": float(np.max(f_err[after])) if np.any(after) else math.nan,
+        "max_cond_mobility": float(np.max(table["cond_mobility"])),
+        "max_cond_coupling": float(np.max(table["cond_coupling"])),
+        "kinetic_energy_half_cycle": at(t, ke, half_cycle_time),
+        "max_kinetic_energy": float(np.max(ke)),
+        "max_abs_tau": float(np.max(np.abs(tau))),
+    }
+    if study2 is None:
+        study2 = bool(np.all(x_des == 0) and np.all(table["f_des"] == 0))
+    if study2:
+        m.update(nullspace_metrics(table, kind))
+    return m
+
+
+def nullspace_metrics(table: Table, kind: str | None = None) -> dict[str, float]:
+    """Study 2's figures; the null-space velocity of controller ``kind`` is defined in NULLSPACE_NOTE."""
+    t = table["t"]
+    if kind is None:
+        fb = [c for c in table.columns if c.startswith("F_B_")]
+        kind = "rns" if any(np.any(table[c] != 0) for c in fb) else "os"
+    y = table[DECAY_COLUMN[kind]]
+    sel = np.isfinite(y) & (y > NOISE_FLOOR * y[0])
+    if np.count_nonzero(sel) >= 2:
+        slope = np.polyfit(t[sel], np.log(y[sel]), 1)[0]
+    else:
+        slope = math.nan
+    y = table[NULLSPACE_COLUMN[kind]]
+    ee = np.column_stack([table[c] for c in table.columns if c.startswith("ee_")])
+    err = np.linalg.norm(ee - ee[0], axis=1)
+    return {
+        "nullspace_qd_0": float(y[0]),
+        "nullspace_qd_1s": at(t, y, t[0] + 1.0),
+        "nullspace_qd_end": float(y[-1]),
+        "nullspace_decay_rate": float(-slope),
+        "max_ee_error": float(np.max(err)),
+        "final_ee_error": float(err[-1]),
+    }

@@ -2,7 +2,7 @@
 
 Input everywhere: ``runs``, a dict run name -> :class:`rnsfmu.report.Run` (the same record the planar report
 uses: the resolved scenario, the recorded table or None if the run failed, its figures from
-``rnsfmu.spatial_study.compute_metrics``, an error message, seconds).
+``rnsfmu.families.spatial.study.compute_metrics``, an error message, seconds).
 
 * ``format_spatial_table(runs, engine)``: the figures of the design page's Sec. 6, one row per run, in tables
   of at most 100 columns (tracking, limits, self-motion);
@@ -22,12 +22,13 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .controller.path import build_path, segment_ends
-from .plant.recursive import rns_terms
-from .report import FORCE_AFTER_1S, MAX_KE, PEAK_QD, RUN_SECONDS, WIDTH, Run, format_value, metric, pyplot, save, tables
-from .runs import execute
-from .scenarios import load_scenario
-from .spatial_scenarios import table_plant, task_controller
+from ...controller.path import build_path, segment_ends
+from ...plant.recursive import rns_terms
+from ...report import (FORCE_AFTER_1S, MAX_KE, PEAK_QD, RUN_SECONDS, WIDTH, Run, format_value, metric, pyplot, save,
+                       tables)
+from ...runs import execute
+from ...scenarios import load_scenario
+from .scenarios import table_plant, task_controller
 
 M0_DEFAULT = (10.0, 100.0, 1.0e3, 1.0e4)
 M0_SCENARIO = "panda-rns21"
