@@ -30,7 +30,7 @@ import numpy as np
 
 from .analysis import AnalysisError, LoopStructure, loop_structure, substeps
 from .controller.laws import Controller
-from .refsim import controller_function
+from .families.planar.study import controller_function
 from .scenarios import Scenario, plant_system
 from .ssp import instance
 

@@ -507,7 +507,7 @@ STUDY_CHILD = "import sys; from rnsfmu.bench import study_child; study_child(*sy
 def study_child(engine: str, ssp_path: str) -> None:
     """In a child process: run study1-rns once through ``engine``; print wall time and peak RSS as JSON."""
     import resource
-    from .refsim import simulate
+    from .families.planar.study import simulate
     from .scenarios import load_scenario
     from .engines import run_ssp, run_ssp_libcosim
     from fmpy.ssp.simulation import simulate_ssp
@@ -607,7 +607,7 @@ def run_bench(quick=False, json_path=None, engines=None, fmu_dir=None, out=sys.s
         result["panda"] = _panda_rows(calls, repeats, work)
         engines = engines or ["fmpy-gs", "fmpy-jacobi", "fmpy-simulate_ssp", "libcosim", "libcosim-no-observer",
                               "reference"]
-        from .planar_system import build_ssp
+        from .families.planar.system import build_ssp
         ssp_path = build_ssp("study1-rns", fmu_dir, work / "ssp")
         result["study"] = _study_rows(ssp_path, 1 if quick else 3, engines)
         result["panda_study"] = _panda_study_rows(fmu_dir, work, 1 if quick else 3)
