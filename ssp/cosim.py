@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runner import RawResult, SSPRunError, _feedthrough, _models, check_timing, load
+from .runner import RawResult, SSPRunError, check_timing, feedthrough, load, models
 from .sspxml import SSPError
 
 NS_PER_S = 1_000_000_000
@@ -118,7 +118,7 @@ def simulate_libcosim(path, step=None, stop=None, progress=False, timeout: float
                               comp)
         res = np.load(spec["out"])
         samples, wall = res["samples"], float(res["wall"])       # (steps + 1, variables)
-    ft = {c.name: _feedthrough(c.model_description) for c in info.components}
+    ft = {c.name: feedthrough(c.model_description) for c in info.components}
     kinds = {(c.name, v.name): v.causality for c in info.components for v in c.model_description.modelVariables}
     columns, data = [], np.empty((N + 1, len(variables)))
     for j, (comp, name, _) in enumerate(variables):
@@ -132,7 +132,7 @@ def simulate_libcosim(path, step=None, stop=None, progress=False, timeout: float
         vals.update({b.name: float(b.value) for b in c.parameters})
         params[c.name] = vals
     return RawResult(info.start_time + h * np.arange(N + 1), columns, data, params, "libcosim", wall * N / (N + 1),
-                     _models(info))
+                     models(info))
 
 
 # --------------------------------------------------------------------------- child process

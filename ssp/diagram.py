@@ -15,7 +15,7 @@ import re
 from collections import OrderedDict
 from pathlib import Path
 
-from .runner import SystemInfo, _feedthrough
+from .runner import SystemInfo, feedthrough
 
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 
@@ -93,7 +93,7 @@ def text(value) -> str:
 def _caption(comp) -> str:
     md = comp.model_description
     ident = md.coSimulation.modelIdentifier if md.coSimulation is not None else md.modelName
-    return f"{text(comp.name)}<br/>{text(ident)}" + ("<br/><i>direct feedthrough</i>" if _feedthrough(md) else "")
+    return f"{text(comp.name)}<br/>{text(ident)}" + ("<br/><i>direct feedthrough</i>" if feedthrough(md) else "")
 
 
 def mermaid(info: SystemInfo) -> str:
@@ -127,7 +127,7 @@ def plot(info: SystemInfo, path, title: str | None = None) -> Path:
         ident = md.coSimulation.modelIdentifier if md.coSimulation is not None else md.modelName
         ax.add_patch(FancyBboxPatch((x - 1.0, y - 0.45), 2.0, 0.9, boxstyle="round,pad=0.05", fc="#eef3fb",
                                     ec="#2d5b9a", lw=1.4))
-        text = f"{name}\n{ident}" + ("\n(direct feedthrough)" if _feedthrough(md) else "")
+        text = f"{name}\n{ident}" + ("\n(direct feedthrough)" if feedthrough(md) else "")
         ax.text(x, y, text, ha="center", va="center", fontsize=8)
     for (a, b), labels in edges(info).items():
         (xa, _), (xb, _) = pos[a], pos[b]

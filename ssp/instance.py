@@ -7,15 +7,57 @@ extracts a single ``.fmu`` into a temporary folder of its own (removed by ``clos
 ``set`` writes values by name with the variable's type (``sspxml.value_type``: Real, Integer, Boolean),
 ``get`` reads Reals, ``start`` (re)starts an instance (fmi2Reset unless fresh, parameters, Initialization
 Mode), ``derivative`` is one ``fmi2GetDirectionalDerivative``. ``error`` is the exception type its refusals raise
-(a subclass may name its own)."""
+(a subclass may name its own).
+
+The hot path (``raw()``, after instantiation): :class:`RawCalls`, the FMU's own ``fmi2GetReal``, ``fmi2SetReal`` and
+``fmi2DoStep`` called through ctypes prototypes over plain addresses (the instance, the value-reference and value
+arrays as integers), with none of fmpy's per-call work (its argument conversion, array building, status check and
+call logging); the caller reads the status. ``value_refs(names)`` builds the value-reference array once.
+The runner's stepping loop and ``rnsfmu bench``'s "FMU ctypes" row both call these."""
 from __future__ import annotations
 
+import ctypes
 import shutil
 import tempfile
 
 import numpy as np
 
 from .sspxml import SSPError, value_type
+
+# fmi2GetReal / fmi2SetReal (component, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) and fmi2DoStep
+# (component, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint) with every pointer
+# as void*: called with integers, ctypes converts nothing but them
+_VALUES = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
+_DO_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+
+
+class RawCalls:
+    """One instantiated FMU's ``get_real(c, vr, n, values)``, ``set_real(c, vr, n, values)`` and
+    ``do_step(c, t, h, no_set_prior)``, each returning the fmi2Status as an int; ``c`` is the instance's address,
+    ``vr`` and ``values`` the addresses of a ``c_uint`` and a ``double`` array of ``n`` elements (``address(a)``
+    of a ctypes array or a numpy array). Nothing is checked: the caller keeps the arrays, the instance and its
+    library alive while it calls."""
+
+    def __init__(self, fmu):
+        if not fmu.component:
+            raise SSPError(f"{fmu.instanceName}: the raw calls need an instantiated FMU")
+        self.c = int(fmu.component)
+        self.get_real = _VALUES(_address(fmu.dll.fmi2GetReal))
+        self.set_real = _VALUES(_address(fmu.dll.fmi2SetReal))
+        self.do_step = _DO_STEP(_address(fmu.dll.fmi2DoStep))
+
+
+def _address(function) -> int:
+    return ctypes.cast(function, ctypes.c_void_p).value
+
+
+def address(array) -> int:
+    """The address of the first element of a ctypes array or a (C-contiguous) numpy array."""
+    if isinstance(array, ctypes.Array):
+        return ctypes.addressof(array)
+    if not array.flags.c_contiguous:
+        raise ValueError("a raw call needs a C-contiguous array")
+    return array.ctypes.data
 
 
 class FmuInstance:
@@ -62,6 +104,15 @@ class FmuInstance:
             self.fmu.setInteger([a for a, _ in by["Integer"]], [int(round(b)) for _, b in by["Integer"]])
         if by["Boolean"]:
             self.fmu.setBoolean([a for a, _ in by["Boolean"]], [bool(b > 0.5) for _, b in by["Boolean"]])
+
+    def value_refs(self, names) -> ctypes.Array:
+        """The value references of ``names`` as a ``c_uint`` array (for :class:`RawCalls`)."""
+        names = list(names)
+        return (ctypes.c_uint * len(names))(*[self.vr[n] for n in names])
+
+    def raw(self) -> RawCalls:
+        """The instance's fmi2GetReal / fmi2SetReal / fmi2DoStep without fmpy's layer (:class:`RawCalls`)."""
+        return RawCalls(self.fmu)
 
     def get(self, names) -> np.ndarray:
         """The Real variables ``names``."""

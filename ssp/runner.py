@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from . import archive, sspxml
-from .instance import FmuInstance
+from .instance import FmuInstance, address
 from .sspxml import NS, SSD_NAME, SSPError, where
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -209,7 +209,7 @@ def _units_equal(u1, u2, defs: dict) -> bool:
     return sig[0] == sig[1]
 
 
-def _feedthrough(md) -> bool:
+def feedthrough(md) -> bool:
     """True when some output depends on some input (ModelStructure; no dependencies attribute = all)."""
     inputs = {v.name for v in md.modelVariables if v.causality == "input"}
     if not inputs:
@@ -381,7 +381,7 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
 def _data_flow_order(comps, conns, fname) -> list[str]:
     """Topological order: a feedthrough component comes before the components that read it."""
     names = [c.name for c in comps]
-    ft = {c.name: _feedthrough(c.model_description) for c in comps}
+    ft = {c.name: feedthrough(c.model_description) for c in comps}
     after = {n: set() for n in names}          # b must come after a
     for a, _, b, _ in conns:
         if ft[a] and a != b:
@@ -440,8 +440,8 @@ class _Log:
 
 
 class _Slave(FmuInstance):
-    """One component's FMU instance (``instance.FmuInstance``) with precomputed value-reference arrays and the raw
-    ctypes entry points of the stepping loop."""
+    """One component's FMU instance (``instance.FmuInstance``) with its value-reference arrays, built once; after
+    instantiation ``raw_calls`` (``FmuInstance.raw``) are the entry points of the stepping loop."""
 
     def __init__(self, info: ComponentInfo, unzipdir: str, log: _Log, callbacks):
         md = info.model_description
@@ -453,12 +453,11 @@ class _Slave(FmuInstance):
         bad = [v.name for v in self.outputs + self.inputs if v.type != "Real"]
         if bad:
             raise SSPError(f"component {info.name!r}: only Real inputs/outputs are supported ({bad})")
-        self.feedthrough = _feedthrough(md)
-        f = self.fmu._functions
-        self._get, self._set, self._step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
-        self.vr_out = (ctypes.c_uint * len(self.outputs))(*[v.valueReference for v in self.outputs])
-        self.vr_in = (ctypes.c_uint * len(self.inputs))(*[v.valueReference for v in self.inputs])
+        self.feedthrough = feedthrough(md)
+        self.vr_out = self.value_refs(v.name for v in self.outputs)
+        self.vr_in = self.value_refs(v.name for v in self.inputs)
         self.n_out, self.n_in = len(self.outputs), len(self.inputs)
+        self.raw_calls = None
 
     def fail(self, call, status, t=None, k=None, partial=None, extra=""):
         when = "" if t is None else f" at t = {t:.9g} s (step {k})"
@@ -488,27 +487,22 @@ class _NoProgress:
 
 
 class _Rows:
-    """Recorded rows in blocks of ``BLOCK``: memory follows the run, not its announced length."""
+    """Recorded rows in blocks of ``BLOCK`` (``new_block``, filled by the caller): memory follows the run, not its
+    announced length."""
     BLOCK = 4096
 
     def __init__(self, width: int):
-        self.width, self.blocks, self.n = width, [], 0
+        self.width, self.blocks = width, []
 
-    def append(self, row: np.ndarray) -> None:
-        i = self.n % self.BLOCK
-        if i == 0:
-            self.blocks.append(np.empty((self.BLOCK, self.width)))
-        self.blocks[-1][i] = row
-        self.n += 1
+    def new_block(self) -> np.ndarray:
+        self.blocks.append(np.empty((self.BLOCK, self.width)))
+        return self.blocks[-1]
 
-    def array(self) -> np.ndarray:
+    def array(self, n: int) -> np.ndarray:
+        """The first ``n`` rows."""
         if not self.blocks:
             return np.empty((0, self.width))
-        return np.concatenate(self.blocks)[:self.n]
-
-
-def _ptr(arr: np.ndarray, offset: int = 0):
-    return ctypes.cast(arr.ctypes.data + 8 * offset, ctypes.POINTER(ctypes.c_double))
+        return np.concatenate(self.blocks)[:n]
 
 
 def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None, label=None,
@@ -550,6 +544,9 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
             by_name[c.name] = s
         parameters = _instantiate(slaves, t0, t_end)
 
+        for s in slaves:
+            s.raw_calls = s.raw()
+
         # signal layout: Y = every output (component order), U = every input (component order)
         y_off, off = {}, 0
         for s in slaves:
@@ -559,6 +556,7 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
         n_u = sum(s.n_in for s in slaves)
         YU = np.zeros(ny + n_u)                 # every output, then every input: one recorded row
         Y = YU[:ny]
+        base = address(YU)
         u_off, off = {}, ny
         for s in slaves:
             u_off[s.name] = off
@@ -568,56 +566,68 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
         for s in slaves:
             s.take = np.array([feeds[(s.name, v.name)] for v in s.inputs], dtype=np.intp)
             s.U = YU[u_off[s.name]:u_off[s.name] + s.n_in]          # a view
-            s.pU, s.pY = _ptr(YU, u_off[s.name]), _ptr(YU, y_off[s.name])
+            s.pU, s.pY = base + 8 * u_off[s.name], base + 8 * y_off[s.name]
         order = [by_name[n] for n in info.order]
         columns = [f"{s.name}.{v.name}" for s in slaves for v in s.outputs]
         columns += [f"{s.name}.{v.name}" for s in slaves for v in s.inputs]
         rec = _Rows(len(YU))                     # grows with the run: nothing allocated up front
+        gather = Y.take                          # gather(indices, None, into): into[:] = Y[indices]
 
+        # one communication point as a list of calls (fn, instance, vrs, n, values, gather, indices, into, slave,
+        # what): gather (unless None) fills the inputs from the outputs, then fn is fmi2GetReal or fmi2SetReal
         def get(s):
-            return (s._get, s.fmu.component, s.vr_out, s.n_out, s.pY, None, None, s, "fmi2GetReal (outputs)")
+            r = s.raw_calls
+            return (r.get_real, r.c, address(s.vr_out), s.n_out, s.pY, None, None, None, s, "fmi2GetReal (outputs)")
 
-        def put(s):
-            return (s._set, s.fmu.component, s.vr_in, s.n_in, s.pU, s.take, s.U, s, "fmi2SetReal (inputs)")
+        def put(s, take=True):
+            r = s.raw_calls
+            return (r.set_real, r.c, address(s.vr_in), s.n_in, s.pU, gather if take else None, s.take, s.U, s,
+                    "fmi2SetReal (inputs)")
 
-        # one communication point as a list of calls (fn, instance, vrs, n, values, gather, into, slave, what)
         propagate = [get(s) for s in slaves if not s.feedthrough]
         for s in order:
             propagate += ([put(s)] if s.n_in else []) + ([get(s)] if s.feedthrough else [])
         if algorithm == "gauss-seidel":
             program = propagate
-        else:  # Jacobi: every output first, then every input; the feedthrough outputs re-read for the record only
-            program = [get(s) for s in slaves] + [put(s) for s in slaves if s.n_in] + \
-                      [get(s) for s in order if s.feedthrough]
-        steps = [(s._step, s.fmu.component, s) for s in slaves]
+        else:  # Jacobi: every output first, then every input (one gather: no output changes between the sets);
+            # the feedthrough outputs re-read for the record only
+            puts = [put(s, take=False) for s in slaves if s.n_in]
+            if puts:
+                every_input = np.concatenate([s.take for s in slaves])
+                puts[0] = puts[0][:5] + (gather, every_input, YU[ny:]) + puts[0][8:]
+            program = [get(s) for s in slaves] + puts + [get(s) for s in order if s.feedthrough]
+        steps = [(s.raw_calls.do_step, s.raw_calls.c, s) for s in slaves]
 
         def fail(s, what, st, t, k):
             from types import SimpleNamespace
-            data = rec.array()[:k]
+            data = rec.array(k)
             part = SimpleNamespace(time=t0 + h * np.arange(len(data)), columns=columns, data=data,
-                                   parameters=parameters, models=_models(info))
+                                   parameters=parameters, models=models(info))
             s.fail(what, st, t, k, part)
 
-        for fn, c, vr, n, p, take, into, s, what in propagate:       # initialisation: data-flow order
+        for fn, c, vr, n, p, take, idx, into, s, what in propagate:     # initialisation: data-flow order
             if take is not None:
-                np.take(Y, take, out=into)
+                take(idx, None, into)
             st = fn(c, vr, n, p)
             if st > 1:
                 fail(s, what + " after initialisation", st, t0, 0)
 
-        take_ = np.take
         every = max(1, N // 200)
+        block, j, BLOCK = None, _Rows.BLOCK, _Rows.BLOCK
         t_wall = _time.perf_counter()
         with (progress or _NoProgress)(N + 1, label or info.name) as bar:
             for k in range(N + 1):
                 t = t0 + k * h
-                for fn, c, vr, n, p, take, into, s, what in program:
+                for fn, c, vr, n, p, take, idx, into, s, what in program:
                     if take is not None:
-                        take_(Y, take, out=into)
+                        take(idx, None, into)
                     st = fn(c, vr, n, p)
                     if st > 1:
                         fail(s, what, st, t, k)
-                rec.append(YU)
+                if j == BLOCK:
+                    block, j = rec.new_block(), 0
+                block[j] = YU
+                j += 1
                 if k == N:
                     break
                 for fn, c, s in steps:
@@ -630,8 +640,8 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
         wall = _time.perf_counter() - t_wall
         for s in slaves:
             s.call("fmi2Terminate", s.fmu.terminate)
-        return RawResult(t0 + h * np.arange(N + 1), columns, rec.array(), parameters, algorithm, wall,
-                         _models(info))
+        return RawResult(t0 + h * np.arange(N + 1), columns, rec.array(N + 1), parameters, algorithm, wall,
+                         models(info))
     finally:
         for s in slaves:
             try:
@@ -663,7 +673,8 @@ def _extra_sets(parameter_sets) -> dict:
     return out
 
 
-def _models(info: SystemInfo) -> dict:
+def models(info: SystemInfo) -> dict:
+    """component -> the model identifier of its FMU."""
     return {c.name: c.model_description.coSimulation.modelIdentifier for c in info.components}
 
 
