@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import archive, sspxml
+from . import archive, native, sspxml
 from .instance import FmuInstance, address
 from .sspxml import NS, SSD_NAME, SSPError, where
 
@@ -104,6 +104,7 @@ class RawResult:
     algorithm: str
     wall_time: float = 0.0
     models: dict = field(default_factory=dict)     # component -> FMU model identifier
+    loop: str = ""                                 # the stepping loop that ran: "c" or "python" (runner.simulate)
 
     @property
     def steps_per_second(self) -> float:
@@ -505,19 +506,29 @@ class _Rows:
         return np.concatenate(self.blocks)[:n]
 
 
+LOOPS = ("c", "python")
+
+
 def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None, label=None,
-             parameter_sets=None) -> RawResult:
+             parameter_sets=None, loop=None) -> RawResult:
     """Run the archive ``path``; see the module docstring. Returns every signal by 'component.variable'.
 
     ``parameter_sets``: {component: .ssv bytes or file, or a list of them} applied after the archive's own
     (``load``'s ``extra``): the same .ssp run with other parameter values, nothing repacked.
     ``progress``: None, or a factory ``(total, label) -> context manager with update(done)`` (the study layer
-    passes its progress bar); ``label`` defaults to the system's name."""
+    passes its progress bar); ``label`` defaults to the system's name.
+    ``loop``: the stepping loop, ``"c"`` (``native``: the same calls from C), ``"python"``, or None: C when it is
+    available (a C compiler; ``native.unavailable()`` says why not), else Python. Both give the same bits."""
     from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
         fmi2CallbackFreeMemoryTYPE
     from fmpy import calloc, free
     if algorithm not in ALGORITHMS:
         raise SSPError(f"unknown algorithm {algorithm!r}; valid: {', '.join(ALGORITHMS)}")
+    if loop is not None and loop not in LOOPS:
+        raise SSPError(f"unknown stepping loop {loop!r}; valid: {', '.join(LOOPS)}")
+    c_loop = None if loop == "python" else native.library()
+    if loop == "c" and c_loop is None:
+        raise SSPError(f"the C stepping loop is unavailable: {native.unavailable()}")
     tmp = Path(tempfile.mkdtemp(prefix="rnsfmu-ssp-"))
     slaves: list[_Slave] = []
     try:
@@ -613,35 +624,18 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
                 fail(s, what + " after initialisation", st, t0, 0)
 
         every = max(1, N // 200)
-        block, j, BLOCK = None, _Rows.BLOCK, _Rows.BLOCK
         t_wall = _time.perf_counter()
         with (progress or _NoProgress)(N + 1, label or info.name) as bar:
-            for k in range(N + 1):
-                t = t0 + k * h
-                for fn, c, vr, n, p, take, idx, into, s, what in program:
-                    if take is not None:
-                        take(idx, None, into)
-                    st = fn(c, vr, n, p)
-                    if st > 1:
-                        fail(s, what, st, t, k)
-                if j == BLOCK:
-                    block, j = rec.new_block(), 0
-                block[j] = YU
-                j += 1
-                if k == N:
-                    break
-                for fn, c, s in steps:
-                    st = fn(c, t, h, 1)
-                    if st > 1:
-                        fail(s, f"fmi2DoStep({t:.9g}, {h:g})", st, t, k)
-                if k % every == 0:
-                    bar.update(k + 1)
+            if c_loop is not None:
+                _c_steps(c_loop, program, steps, YU, rec, t0, h, N, every, bar, fail)
+            else:
+                _python_steps(program, steps, YU, rec, t0, h, N, every, bar, fail)
             bar.update(N + 1)
         wall = _time.perf_counter() - t_wall
         for s in slaves:
             s.call("fmi2Terminate", s.fmu.terminate)
         return RawResult(t0 + h * np.arange(N + 1), columns, rec.array(N + 1), parameters, algorithm, wall,
-                         models(info))
+                         models(info), "c" if c_loop is not None else "python")
     finally:
         for s in slaves:
             try:
@@ -652,6 +646,73 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
             except Exception:  # noqa: BLE001
                 pass
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _python_steps(program, steps, YU, rec, t0, h, N, every, bar, fail) -> None:
+    """Steps 0 .. N in Python: the program, the row, every doStep (see ``simulate``)."""
+    block, j, BLOCK = None, _Rows.BLOCK, _Rows.BLOCK
+    for k in range(N + 1):
+        t = t0 + k * h
+        for fn, c, vr, n, p, take, idx, into, s, what in program:
+            if take is not None:
+                take(idx, None, into)
+            st = fn(c, vr, n, p)
+            if st > 1:
+                fail(s, what, st, t, k)
+        if j == BLOCK:
+            block, j = rec.new_block(), 0
+        block[j] = YU
+        j += 1
+        if k == N:
+            break
+        for fn, c, s in steps:
+            st = fn(c, t, h, 1)
+            if st > 1:
+                fail(s, f"fmi2DoStep({t:.9g}, {h:g})", st, t, k)
+        if k % every == 0:
+            bar.update(k + 1)
+
+
+def _c_steps(lib, program, steps, YU, rec, t0, h, N, every, bar, fail) -> None:
+    """Steps 0 .. N by ``native``'s loop, the same calls as ``_python_steps``: in pieces that end where a block of
+    rows ends or where the Python loop updates the progress (after step k with k % every == 0, k < N)."""
+    ops = (native.Op * len(program))()
+    for op, (fn, c, vr, n, p, take, idx, into, _, _) in zip(ops, program):
+        op.fn, op.c, op.vr, op.n, op.values = _fn_address(fn), c, vr, n, p
+        if take is not None:
+            if idx.dtype != np.intp or not idx.flags.c_contiguous:
+                raise SSPError("internal: a gather's indices must be contiguous intp")
+            op.gather, op.n_gather, op.into = address(idx), len(idx), address(into)
+    stp = (native.Step * len(steps))()
+    for sp, (fn, c, _) in zip(stp, steps):
+        sp.fn, sp.c = _fn_address(fn), c
+    base, width = address(YU), YU.size
+    at, where = ctypes.c_longlong(), ctypes.c_int()
+    run = lib.rnsfmu_ssp_run
+    block, j, BLOCK = None, _Rows.BLOCK, _Rows.BLOCK
+    k = 0
+    while k <= N:
+        if j == BLOCK:
+            block, j = rec.new_block(), 0
+        m = -(-k // every) * every                  # the next progress point at or after k
+        k1 = min(m + 1, k + BLOCK - j, N + 1)
+        st = run(ops, len(ops), stp, len(stp), base, base, width, address(block) + 8 * width * j, k, k1, N, t0, h,
+                 ctypes.byref(at), ctypes.byref(where))
+        if st:
+            kf, w = at.value, where.value
+            t = t0 + kf * h
+            if w >= 0:
+                fail(program[w][8], program[w][9], st, t, kf)
+            fail(steps[-1 - w][2], f"fmi2DoStep({t:.9g}, {h:g})", st, t, kf)
+        j += k1 - k
+        last = k1 - 1
+        if last < N and last % every == 0:
+            bar.update(last + 1)
+        k = k1
+
+
+def _fn_address(fn) -> int:
+    return ctypes.cast(fn, ctypes.c_void_p).value
 
 
 def _extra_sets(parameter_sets) -> dict:
