@@ -16,10 +16,6 @@ from .description import ArmDescription
 from .parameters import ParameterLayout
 
 
-def skew(v):
-    return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))
-
-
 def axis_rotation(axis: np.ndarray, angle):
     """Rotation by ``angle`` about the constant unit ``axis`` (Rodrigues)."""
     k = ca.DM(np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]]))

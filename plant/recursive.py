@@ -13,6 +13,7 @@ Representation (all small SX objects; constant zeros/ones of the structure simpl
   origin in the parent's frame (3); a motion (twist) is a pair ``(v, w)``, a force (wrench) ``(f, n)``;
 * a rigid-body inertia about a frame's origin: ``(m, h, Ib)``: mass, first moment m c, rotational
   inertia about the origin (3x3, symmetric).
+The algebra of these pairs (and of 3-vectors) is :mod:`rnsfmu.plant.algebra`'s.
 """
 from __future__ import annotations
 
@@ -21,6 +22,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .algebra import (add, body_inertia, cross3, dot3, dot6, force_to_child, force_to_parent, inertia_add,
+                      inertia_times, inertia_to_child, inertia_to_parent, ldlt_solve, motion_cross_force,
+                      motion_cross_motion, motion_to_child, rot_sym, scale, split6, sub, sym3, vec6)
 from .description import ArmDescription
 from .parameters import ParameterLayout
 
@@ -31,34 +35,6 @@ def _snap(a, tol=1e-14):
     a[np.abs(a) < tol] = 0.0
     a[np.abs(np.abs(a) - 1.0) < tol] = np.sign(a[np.abs(np.abs(a) - 1.0) < tol])
     return a
-
-
-def _cross(a, b):
-    return ca.vertcat(a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _sym3(m):
-    """Symmetric 3x3 SX from the upper triangle of ``m`` (list of lists or SX)."""
-    u = [[m[i, j] if isinstance(m, (ca.SX, ca.DM)) else m[i][j] for j in range(3)] for i in range(3)]
-    return ca.vertcat(*[ca.horzcat(*[u[min(i, j)][max(i, j)] for j in range(3)]) for i in range(3)])
-
-
-def _rot_sym(E, A):
-    """E A E^T for a symmetric A, only the upper triangle computed."""
-    EA = E @ A
-    return _sym3([[sum(EA[i, k] * E[j, k] for k in range(3)) if j >= i else 0 for j in range(3)]
-                  for i in range(3)])
-
-
-def _skew_sym_pair(a, b):
-    """[a]x[b]x + [b]x[a]x (symmetric): = a b^T + b a^T - 2 (a.b) I."""
-    d = _dot(a, b)
-    return _sym3([[a[i] * b[j] + b[i] * a[j] - (2 * d if i == j else 0) if j >= i else 0 for j in range(3)]
-                  for i in range(3)])
 
 
 def axis_rotation(axis, angle):
@@ -75,122 +51,6 @@ def axis_rotation(axis, angle):
         return ca.vertcat(*[ca.horzcat(*row) for row in R])
     K = ca.DM(np.array([[0, -ax[2], ax[1]], [ax[2], 0, -ax[0]], [-ax[1], ax[0], 0]]))
     return ca.DM.eye(3) + s * K + (1 - c) * (K @ K)
-
-
-# ----------------------------------------------------------------------------- spatial algebra
-def motion_to_child(E, r, V):
-    """A twist in the parent's frame (at its origin) expressed in the child's (at the child's origin)."""
-    v, w = V
-    return E.T @ (v - _cross(r, w)), E.T @ w
-
-
-def motion_to_parent(E, r, V):
-    v, w = V
-    Ew = E @ w
-    return E @ v + _cross(r, Ew), Ew
-
-
-def force_to_parent(E, r, F):
-    """A wrench in the child's frame (moment about the child's origin) expressed in the parent's."""
-    f, n = F
-    Ef = E @ f
-    return Ef, E @ n + _cross(r, Ef)
-
-
-def force_to_child(E, r, F):
-    f, n = F
-    return E.T @ f, E.T @ (n - _cross(r, f))
-
-
-def motion_cross_motion(V, U):
-    v, w = V
-    u, o = U
-    return _cross(w, u) + _cross(v, o), _cross(w, o)
-
-
-def motion_cross_force(V, F):
-    """V x* F = [w x f; v x f + w x n]."""
-    v, w = V
-    f, n = F
-    return _cross(w, f), _cross(v, f) + _cross(w, n)
-
-
-def inertia_times(I, V):
-    """The momentum [m v - h x w; h x v + Ib w] of the inertia (m, h, Ib) moving with the twist V."""
-    m, h, Ib = I
-    v, w = V
-    return m * v - _cross(h, w), _cross(h, v) + Ib @ w
-
-
-def inertia_to_parent(E, r, I):
-    """(m, h, Ib) about the child's origin in its axes -> about the parent's origin in the parent's axes."""
-    m, h, Ib = I
-    hr = E @ h
-    Ib_p = _rot_sym(E, Ib) - _skew_sym_pair(hr, r) - m * _skew_sym_pair(r, r) / 2
-    return m, hr + m * r, Ib_p
-
-
-def inertia_to_child(E, r, I):
-    """Inverse of :func:`inertia_to_parent`."""
-    m, h, Ib = I
-    Ib_o = Ib + _skew_sym_pair(h, r) - m * _skew_sym_pair(r, r) / 2
-    return m, E.T @ (h - m * r), _rot_sym(E.T, Ib_o)
-
-
-def inertia_add(A, B):
-    return A[0] + B[0], A[1] + B[1], A[2] + B[2]
-
-
-def add(a, b):
-    return a[0] + b[0], a[1] + b[1]
-
-
-def sub(a, b):
-    return a[0] - b[0], a[1] - b[1]
-
-
-def scale(a, s):
-    return a[0] * s, a[1] * s
-
-
-def dot6(a, b):
-    return _dot(a[0], b[0]) + _dot(a[1], b[1])
-
-
-def vec6(a):
-    return ca.vertcat(a[0], a[1])
-
-
-def split6(x):
-    return x[0:3], x[3:6]
-
-
-def body_inertia(m, c, I_c):
-    """(m, h, Ib) about the body origin from the mass, CoM and the inertia about the CoM."""
-    h = m * c
-    return m, h, _sym3(I_c) - _skew_sym_pair(h, c) / 2
-
-
-# ----------------------------------------------------------------------------- solvers
-def ldlt_solve(A, b):
-    """x = A^-1 b for a symmetric positive definite A (unrolled LDL^T, no square roots)."""
-    n = A.shape[0]
-    a = [[A[i, j] for j in range(n)] for i in range(n)]
-    L = [[0] * n for _ in range(n)]
-    D = [0] * n
-    for j in range(n):
-        Ld = [L[j][k] * D[k] for k in range(j)]
-        D[j] = a[j][j] - sum(Ld[k] * L[j][k] for k in range(j))
-        inv = 1 / D[j]
-        for i in range(j + 1, n):
-            L[i][j] = (a[i][j] - sum(L[i][k] * Ld[k] for k in range(j))) * inv
-    y = [0] * n
-    for i in range(n):
-        y[i] = b[i] - sum(L[i][k] * y[k] for k in range(i))
-    x = [0] * n
-    for i in reversed(range(n)):
-        x[i] = y[i] / D[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))
-    return ca.vertcat(*x)
 
 
 @dataclass
@@ -246,7 +106,7 @@ class RecursiveArm:
         """The EE wrench (world axes, at the EE point) in link n's frame, moment about its origin."""
         Rn = pose.R[-1]
         f = Rn.T @ wrench_ee[0:3]
-        return f, Rn.T @ wrench_ee[3:6] + _cross(par["ee"], f)
+        return f, Rn.T @ wrench_ee[3:6] + cross3(par["ee"], f)
 
     # ------------------------------------------------------------------ recursions
     def velocities(self, q, qd, pose):
@@ -337,8 +197,8 @@ class RecursiveArm:
             a = ca.DM(self.axes[k])
             (A_, B_), (_, C_) = IA[k]
             Uk = (B_ @ a, C_ @ a)                               # IA S, S = [0; a]
-            Dk = _dot(a, Uk[1])
-            uk = tau[k] - _dot(a, pA[k][1])
+            Dk = dot3(a, Uk[1])
+            uk = tau[k] - dot3(a, pA[k][1])
             U[k], D[k], u[k] = Uk, Dk, uk
             if k == 0:
                 break
@@ -346,20 +206,20 @@ class RecursiveArm:
             D[k] = Dinv
             # Ia = IA - U U^T / D, pa = pA + Ia c + U u / D
             U0, U1 = Uk[0] * Dinv, Uk[1] * Dinv
-            Aa = A_ - _sym3([[Uk[0][i] * U0[j] for j in range(3)] for i in range(3)])
+            Aa = A_ - sym3([[Uk[0][i] * U0[j] for j in range(3)] for i in range(3)])
             Ba = B_ - ca.horzcat(*[Uk[0] * U1[j] for j in range(3)])
-            Ca = C_ - _sym3([[Uk[1][i] * U1[j] for j in range(3)] for i in range(3)])
+            Ca = C_ - sym3([[Uk[1][i] * U1[j] for j in range(3)] for i in range(3)])
             c0, c1 = C[k]
             pa = (pA[k][0] + Aa @ c0 + Ba @ c1 + U0 * uk, pA[k][1] + Ba.T @ c0 + Ca @ c1 + U1 * uk)
             # to the parent: rotate the blocks, then shift (X^T Ia X with X = [[I, -P], [0, I]], P = [r]x)
             E, r = pose.E[k], pose.r[k]
-            Ar, Br, Cr = _rot_sym(E, Aa), E @ Ba @ E.T, _rot_sym(E, Ca)
+            Ar, Br, Cr = rot_sym(E, Aa), E @ Ba @ E.T, rot_sym(E, Ca)
             P = ca.skew(r)
             AP = Ar @ P
             Bp = Br - AP
             PB = P @ Br
             PAP = P @ AP
-            Cp = Cr - _sym3([[PAP[i, j] - PB[i, j] - PB[j, i] if j >= i else 0 for j in range(3)]
+            Cp = Cr - sym3([[PAP[i, j] - PB[i, j] - PB[j, i] if j >= i else 0 for j in range(3)]
                              for i in range(3)])
             (A0, B0), (_, C0) = IA[k - 1]
             IA[k - 1] = [[A0 + Ar, B0 + Bp], [None, C0 + Cp]]
@@ -376,7 +236,7 @@ class RecursiveArm:
     # ------------------------------------------------------------------ EE quantities
     def jacobian(self, pose):
         """J6 (6 x n): the EE twist [v_EE; omega] in world axes at the EE point."""
-        return ca.horzcat(*[ca.vertcat(_cross(pose.z[j], pose.p_ee - pose.o[j]), pose.z[j]) for j in range(self.n)])
+        return ca.horzcat(*[ca.vertcat(cross3(pose.z[j], pose.p_ee - pose.o[j]), pose.z[j]) for j in range(self.n)])
 
     def ee_bias(self, pose, par, V, A):
         """From link n's twist and (gravity-free, qdd = 0) acceleration: (J6dot qd in the world (classical
@@ -384,10 +244,10 @@ class RecursiveArm:
         (= dJ_A/dt theta_dot of the RNS model), the EE body twist in the EE frame)."""
         e, Rn, Ree = par["ee"], pose.R[-1], ca.DM(self.ee_rot)
         (v, w), (al, alpha) = V[-1], A[-1]
-        a_cl = al + _cross(w, v) + _cross(alpha, e) + _cross(w, _cross(w, e))
+        a_cl = al + cross3(w, v) + cross3(alpha, e) + cross3(w, cross3(w, e))
         world = ca.vertcat(Rn @ a_cl, Rn @ alpha)
-        local = ca.vertcat(Ree.T @ (al + _cross(alpha, e)), Ree.T @ alpha)
-        twist = ca.vertcat(Ree.T @ (v + _cross(w, e)), Ree.T @ w)
+        local = ca.vertcat(Ree.T @ (al + cross3(alpha, e)), Ree.T @ alpha)
+        twist = ca.vertcat(Ree.T @ (v + cross3(w, e)), Ree.T @ w)
         return world, local, twist
 
     # ------------------------------------------------------------------ ArmModel-compatible API
@@ -429,7 +289,7 @@ class RecursiveArm:
     def potential_energy(self, q, p):
         par = self.unpack(p)
         pose = self.pose(q, par)
-        return -sum(par["mass"][k] * _dot(par["gravity"], pose.o[k] + pose.R[k] @ par["com"][k])
+        return -sum(par["mass"][k] * dot3(par["gravity"], pose.o[k] + pose.R[k] @ par["com"][k])
                     for k in range(self.n))
 
     def symbols(self):
@@ -468,14 +328,14 @@ class RecursiveArm:
 def _wrench_B_to_A(R, p, F):
     """T F: a wrench at B's origin in B's axes -> at A's origin (pose (R, p) in B) in A's axes."""
     f, n = F
-    return R.T @ f, R.T @ (n - _cross(p, f))
+    return R.T @ f, R.T @ (n - cross3(p, f))
 
 
 def _twist_A_to_B(R, p, V):
     """T^T V = Ad(T_e) V: a twist of A (A's axes, at A's origin) -> B's axes at B's origin."""
     v, w = V
     Rw = R @ w
-    return R @ v + _cross(p, Rw), Rw
+    return R @ v + cross3(p, Rw), Rw
 
 
 def rns_terms(arm: RecursiveArm, th, thd, p, base_mass=None):
@@ -505,7 +365,7 @@ def rns_terms(arm: RecursiveArm, th, thd, p, base_mass=None):
     _, Jdqd, V_A = arm.ee_bias(pose, par, [V[-1]], [A_n])
     R_ee, p_ee = pose.R_ee, pose.p_ee
     I_tot = inertia_add(par["I_base"], Ic_L)
-    S = [(_cross(pose.o[j], pose.z[j]), pose.z[j]) for j in range(n)]
+    S = [(cross3(pose.o[j], pose.z[j]), pose.z[j]) for j in range(n)]
     G = [sub(split6(F[:, j]), inertia_times(I_tot, S[j])) for j in range(n)]       # F_j - I_tot S_j
     M_Al = ca.horzcat(*[vec6(_wrench_B_to_A(R_ee, p_ee, G[j])) for j in range(n)])
     Fs = [split6(F[:, j]) for j in range(n)]
@@ -518,7 +378,7 @@ def rns_terms(arm: RecursiveArm, th, thd, p, base_mass=None):
     M_A = _inertia_matrix(m_A)
     jb = _twist_A_to_B(R_ee, p_ee, split6(Jdqd))
     m0, c0 = par["base_mass"], par["base_com"]
-    Z = sub(sub(split6(f1), (m0 * g, _cross(c0, m0 * g))), inertia_times(I_tot, jb))
+    Z = sub(sub(split6(f1), (m0 * g, cross3(c0, m0 * g))), inertia_times(I_tot, jb))
     CG_A = vec6(_wrench_B_to_A(R_ee, p_ee, Z))
     cg_l = b - ca.vertcat(*[dot6(S[j], Z) + dot6(Fs[j], jb) for j in range(n)])
     K = ca.horzcat(*[vec6(_wrench_B_to_A(R_ee, p_ee, Fs[j])) for j in range(n)])
@@ -570,7 +430,7 @@ def dM_Al_T_times(arm: RecursiveArm, t, thd, y):
         vj = V[j]
         v_prev = (vj[0], vj[1] - a * thd[j])                  # V_{j-1} in frame j
         term = motion_cross_force(v_prev, H)
-        out.append(_dot(a, term[1] - Wsum[1]))
+        out.append(dot3(a, term[1] - Wsum[1]))
         hj = inertia_times(par["I"][j], yk)
         wj = sub(motion_cross_force(vj, hj), inertia_times(par["I"][j], motion_cross_motion(vj, yk)))
         H, Wsum = add(H, hj), add(Wsum, wj)

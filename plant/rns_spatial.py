@@ -34,31 +34,8 @@ from __future__ import annotations
 
 import casadi as ca
 
-from .dynamics import ArmModel, skew
-
-
-def adjoint(R, p):
-    """Ad of the pose (R, p): maps a twist [v; w] in the child frame to the parent frame."""
-    Z = ca.SX.zeros(3, 3)
-    return ca.vertcat(ca.horzcat(R, skew(p) @ R), ca.horzcat(Z, R))
-
-
-def adjoint_inv(R, p):
-    """Ad of the inverse pose: maps a twist [v; w] in the parent frame to the child frame."""
-    Z = ca.SX.zeros(3, 3)
-    return ca.vertcat(ca.horzcat(R.T, -R.T @ skew(p)), ca.horzcat(Z, R.T))
-
-
-def spatial_inertia(m, c, I_c):
-    """6x6 spatial inertia about the body origin, in the body frame, [linear; angular] ordering."""
-    C = skew(c)
-    return ca.vertcat(ca.horzcat(m * ca.SX.eye(3), -m * C), ca.horzcat(m * C, I_c - m * (C @ C)))
-
-
-def cross_force(V, F):
-    """V x* F for a twist V = [v; w] and a wrench F = [f; n]: [w x f; v x f + w x n]."""
-    v, w, f, n = V[0:3], V[3:6], F[0:3], F[3:6]
-    return ca.vertcat(ca.cross(w, f), ca.cross(v, f) + ca.cross(w, n))
+from .algebra import adjoint, adjoint_inv, cross_force, spatial_inertia
+from .dynamics import ArmModel
 
 
 class SpatialRNSModel:

@@ -44,10 +44,11 @@ import math
 import casadi as ca
 import numpy as np
 
+from .algebra import body_inertia, cross3, dot3, dot6, inertia_add, inertia_times, sym3
 from .description import ArmDescription, DescriptionError
 from .dynamics import ArmModel
 from .parameters import POSITIVE_STIFFNESS, Parameter, ParameterLayout
-from .recursive import RecursiveArm, _cross, _dot, _sym3, body_inertia, dot6, inertia_add, inertia_times
+from .recursive import RecursiveArm
 from .system import ArmPlant, rk4_step
 
 S_MIN = 1e-12        # m/s, regularises |v_t| at rest
@@ -230,7 +231,7 @@ class TablePlant(ArmPlant):
         mp = env["payload.mass"]
         c_tcp = ca.vertcat(*[env[f"payload.com_{a}"] for a in "xyz"])
         ii = {k: env[f"payload.{k}"] for k in PAYLOAD_INERTIA}
-        I_tcp = _sym3([[ii["ixx"], ii["ixy"], ii["ixz"]], [0, ii["iyy"], ii["iyz"]], [0, 0, ii["izz"]]])
+        I_tcp = sym3([[ii["ixx"], ii["ixy"], ii["ixz"]], [0, ii["iyy"], ii["iyz"]], [0, 0, ii["izz"]]])
         return mp, c_tcp, Ree, I_tcp
 
     def _payload_body(self, env, par):
@@ -246,14 +247,14 @@ class TablePlant(ArmPlant):
         for k in reversed(range(n)):
             M = M + par["mass"][k]
             H = H + par["mass"][k] * pose.o[k] + pose.R[k] @ par["I"][k][1]
-            out[k] = -_dot(pose.z[k], _cross(H - M * pose.o[k], gv))
+            out[k] = -dot3(pose.z[k], cross3(H - M * pose.o[k], gv))
         return ca.vertcat(*out)
 
     def _payload_gravity(self, pose, par, body):
         """The payload's part of g(q) (``body``: its (m, h, Ib) about link n's origin, link n's axes)."""
         m, h = body[0], body[1]
         H = m * pose.o[-1] + pose.R[-1] @ h
-        return ca.vertcat(*[-_dot(pose.z[k], _cross(H - m * pose.o[k], par["gravity"])) for k in range(self.n)])
+        return ca.vertcat(*[-dot3(pose.z[k], cross3(H - m * pose.o[k], par["gravity"])) for k in range(self.n)])
 
     def _fci_torque(self, env, pose, par, payload):
         """g_FCI(q): the robot's own gravity compensation (with the payload's part when ``fci_gravity.payload``),
@@ -317,7 +318,7 @@ class TablePlant(ArmPlant):
         par["I"] = list(par["I"][:-1]) + [inertia_add(par["I"][-1], pay)]
         V, _ = rec.velocities(theta, theta_dot, pose)
         v, w = V[-1]
-        vel = pose.R[-1] @ (v + _cross(w, par["ee"]))
+        vel = pose.R[-1] @ (v + cross3(w, par["ee"]))
         c = plane_contact(pose.p_ee, vel, env)
         qdd = rec.aba(theta, theta_dot, tj[0], par, pose, c["wrench"])
         base = lambda: rec.rnea_pass(theta, theta_dot, qdd, par, pose, wrench_ee=c["wrench"])[1]  # noqa: E731
@@ -332,7 +333,7 @@ class TablePlant(ArmPlant):
         m = get(f"link{n}.mass")
         c = ca.vertcat(*[get(f"link{n}.com_{a}") for a in "xyz"])
         ii = {k: get(f"link{n}.{k}") for k in PAYLOAD_INERTIA}
-        I = _sym3([[ii["ixx"], ii["ixy"], ii["ixz"]], [0, ii["iyy"], ii["iyz"]], [0, 0, ii["izz"]]])
+        I = sym3([[ii["ixx"], ii["ixy"], ii["ixz"]], [0, ii["iyy"], ii["iyz"]], [0, 0, ii["izz"]]])
         ee = ca.vertcat(*[get(f"ee.offset_{a}") for a in "xyz"])
         cp = ee + Ree @ c_tcp
         mt = m + mp
