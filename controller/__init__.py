@@ -1,6 +1,7 @@
 """Motion/force control laws (RNS-C, OS-C; planar and spatial), the task frame and the reference trajectory,
 as casadi Functions."""
-from .laws import FB_MODES, INPUTS, KINDS, OUTPUTS, Controller, build_controller, controller_parameters
+from .kinds import FB_MODES, KINDS
+from .laws import INPUTS, OUTPUTS, Controller, build_controller, controller_parameters
 from .spatial import build_spatial_controller, example_inputs, panda_law_functions
 from .task import feedback, task_frame
 from .trajectory import TrajectoryParameters, build_trajectory, trajectory_parameters

@@ -37,7 +37,9 @@ import casadi as ca
 
 from ..plant.description import DescriptionError
 from ..plant.parameters import Parameter
-from .laws import KINDS, OUTPUTS, Controller, _cond_spd2, _damped_inv2
+from .kinds import check_kind
+from .laws import OUTPUTS, Controller
+from .linalg import cond_spd2, damped_inv2
 from .task import feedback, task_frame
 
 INPUTS = ["theta", "theta_dot", "f_meas", "x_des", "v_des", "a_des", "f_des", "base_force", "base_pos", "base_vel",
@@ -108,7 +110,7 @@ class FlexController(Controller):
         M_Al = t["M_Al"]
         eps, lam = cp["damping.threshold"], cp["damping.max"]
         if self.kind == "rns":
-            A_inv, factor = _damped_inv2(M_Al @ M_Al.T, eps, lam)
+            A_inv, factor = damped_inv2(M_Al @ M_Al.T, eps, lam)
             pinv = M_Al.T @ A_inv
             P = ca.DM.eye(n) - pinv @ M_Al
             thdd_p = pinv @ (f_A - t["M_A"] @ V_dot_ref + t["T"] @ F_B - t["C_A"] - t["G_A"])
@@ -123,7 +125,7 @@ class FlexController(Controller):
                 nrm = ca.sumsqr(JP)
                 JP_pinv = ca.if_else(nrm > 1e-12, 1, 0) * JP.T / ca.fmax(nrm, 1e-12)
             else:
-                JP_pinv = JP.T @ _damped_inv2(JP @ JP.T, eps, lam)[0]
+                JP_pinv = JP.T @ damped_inv2(JP @ JP.T, eps, lam)[0]
             thdd_bd = P @ JP_pinv @ r
             thdd_n = P @ (-cp["k_null"] * thd) + cp["k_rl"] * thdd_RL + cp["k_bd"] * thdd_bd
             tau = M_Al.T @ V_dot_ref + t["M_l"] @ (thdd_p + thdd_n) - t["J_B"].T @ F_B + t["c_l"] + t["g_l"]
@@ -134,13 +136,13 @@ class FlexController(Controller):
             gen = ca.vertcat(f_A + F_B, t["J_B"].T @ F_B) - t["c5"] - t["G5"]
             drift = H[:2, :] @ gen
             Phi_inv_AT = ca.solve(Phi, A.T)
-            Lam, factor = _damped_inv2(A @ Phi_inv_AT, eps, lam)
+            Lam, factor = damped_inv2(A @ Phi_inv_AT, eps, lam)
             tau_task = Phi_inv_AT @ Lam @ (V_dot_ref - drift)
             N_T = ca.DM.eye(n) - Phi_inv_AT @ Lam @ A
             tau = tau_task + N_T @ ca.solve(Phi, -cp["k_null"] * thd)
             F_used = ca.DM.zeros(2)
         diagnostics = {
-            "cond_mobility": _cond_spd2(mobility), "cond_coupling": _cond_spd2(M_Al @ M_Al.T),
+            "cond_mobility": cond_spd2(mobility), "cond_coupling": cond_spd2(M_Al @ M_Al.T),
             "kinetic_energy": 0.5 * ca.dot(thd, M @ thd), "x": frame["x"], "v": frame["v"],
             "force_error": f_des - f_meas, "damping_active": ca.if_else(factor > 0, 1, 0), "damping_factor": factor,
         }
@@ -148,6 +150,5 @@ class FlexController(Controller):
 
 
 def build_flex_controller(arm, kind: str) -> ca.Function:
-    if kind not in KINDS:
-        raise DescriptionError(f"unknown controller kind {kind!r}; expected one of {KINDS}")
+    check_kind(kind)
     return FlexController(arm, kind).function()

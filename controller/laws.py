@@ -44,12 +44,11 @@ import casadi as ca
 import numpy as np
 
 from ..plant import ArmModel, PlanarRNSModel
-from ..plant.description import DescriptionError
 from ..plant.parameters import POSITIVE_LENGTH, Parameter, override
+from .kinds import KINDS, check_kind  # noqa: F401 (KINDS: importers read the kinds here too)
+from .linalg import cond_spd2, damped_inv2
 from .task import feedback, task_frame
 
-KINDS = ("rns", "os")
-FB_MODES = {"consistent": 0, "delayed": 1, "zero": 2}
 INPUTS = ["theta", "theta_dot", "f_meas", "x_des", "v_des", "a_des", "f_des", "base_force", "c", "p"]
 OUTPUTS = ["tau", "cond_mobility", "cond_coupling", "kinetic_energy", "x", "v", "force_error", "damping_active",
            "damping_factor", "F_B"]
@@ -60,7 +59,6 @@ OUTPUTS = ["tau", "cond_mobility", "cond_coupling", "kinetic_energy", "x", "v", 
 # s = a_min / a_max its eigenvalue ratio (1 / cond). The paper's studies reach cond <= 9.4 and <= 68 (s >= 0.015).
 DAMPING_THRESHOLD = 1.0e-3
 DAMPING_MAX = 1.0e-3
-COND_MAX = 1.0e16     # the cond_* diagnostics at (numerically) singular configurations
 
 
 def controller_parameters(kind: str, centre=(1.41421356, 1.91421356), radius=0.5, convex=False,
@@ -71,8 +69,7 @@ def controller_parameters(kind: str, centre=(1.41421356, 1.91421356), radius=0.5
     ``centre``, ``radius`` and ``convex`` are the defaults of the controller's surface model; the FMU specs pass the
     plant's own values (``Controller(arm, kind, surface=...)``), so the two agree to the last digit. ``q_posture``:
     the default posture of RNS-C's posture PD (``Controller`` passes the arm's q0)."""
-    if kind not in KINDS:
-        raise DescriptionError(f"unknown controller kind {kind!r}; expected one of {KINDS}")
+    check_kind(kind)
     params = [
         Parameter("kp", 100.0, "1/s2", "position gain of the motion feedback (35)", min=0.0),
         Parameter("kd", 10.0, "1/s", "velocity gain of the motion feedback (35)", min=0.0),
@@ -114,49 +111,12 @@ def controller_parameters(kind: str, centre=(1.41421356, 1.91421356), radius=0.5
     return params
 
 
-def _eig_spd2(A):
-    """(largest, smallest) eigenvalue of a symmetric positive semi-definite 2x2 matrix, in closed form."""
-    tr = A[0, 0] + A[1, 1]
-    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    disc = ca.sqrt(ca.fmax(tr ** 2 / 4 - det, 0))
-    return tr / 2 + disc, tr / 2 - disc, det
-
-
-def _cond_spd2(A):
-    """Condition number of a symmetric positive definite 2x2 matrix, in closed form (COND_MAX when singular)."""
-    hi, lo, _ = _eig_spd2(A)
-    return ca.if_else(lo * COND_MAX > hi, hi / lo, COND_MAX)
-
-
-def _inv2(A):
-    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    return ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
-
-
-def _damping(A, threshold, lam_max):
-    """(lambda^2, factor) of the damped inverse of the SPD 2x2 ``A``: factor = 1 - (s / threshold)^2 for
-    s = a_min / a_max < threshold (s from det / a_max^2, free of the cancellation in a_max - disc), else exactly
-    0; lambda^2 = lam_max * a_max * factor (unit-free through the ratio)."""
-    hi, _, det = _eig_spd2(A)
-    s = ca.fmax(det, 0) / hi ** 2
-    active = ca.logic_and(threshold > 0, s < threshold)
-    factor = ca.if_else(active, 1 - (s / threshold) ** 2, 0)
-    return ca.if_else(active, lam_max * hi * factor, 0), factor
-
-
-def _damped_inv2(A, threshold, lam_max):
-    """(A + lambda^2 I)^-1 and the damping factor; bit-identical to ``_inv2(A)`` when the damping is off."""
-    lam2, factor = _damping(A, threshold, lam_max)
-    return _inv2(A + lam2 * ca.DM.eye(2)), factor
-
-
 class Controller:
     """Builds the casadi Function of one law for a planar arm model."""
 
     def __init__(self, arm: ArmModel, kind: str, surface: dict | None = None):
         """``surface``: defaults of the surface model (``centre``, ``radius``, ``convex``), usually the plant's."""
-        if kind not in KINDS:
-            raise DescriptionError(f"unknown controller kind {kind!r}; expected one of {KINDS}")
+        check_kind(kind)
         self.arm, self.kind = arm, kind
         self.rns = PlanarRNSModel(arm)
         q0 = arm.desc.q0 if arm.desc.q0 is not None else np.zeros(arm.n)
@@ -198,8 +158,8 @@ class Controller:
         t = self.rns.terms(th, thd, p_t)
         M_Al = t["M_Al"]
         diagnostics = {
-            "cond_mobility": _cond_spd2(mobility),
-            "cond_coupling": _cond_spd2(M_Al @ M_Al.T),
+            "cond_mobility": cond_spd2(mobility),
+            "cond_coupling": cond_spd2(M_Al @ M_Al.T),
             "kinetic_energy": 0.5 * ca.dot(thd, M @ thd),
             "x": frame["x"], "v": frame["v"], "force_error": f_des - f_meas,
         }
@@ -214,7 +174,7 @@ class Controller:
 
     def _os(self, th, thd, p, kin, J, M, Minv_JT, mobility, V_dot_ref, f_ref, frame, cp):
         arm = self.arm
-        M_e, factor = _damped_inv2(mobility, cp["damping.threshold"], cp["damping.max"])
+        M_e, factor = damped_inv2(mobility, cp["damping.threshold"], cp["damping.max"])
         c = arm.coriolis(th, thd, p)
         g = arm.gravity_vector(th, p, kin)
         Jdot_qd = arm.jdot_qd(th, thd, p, kin)[list(arm.desc.plane)]
@@ -230,10 +190,10 @@ class Controller:
         n = self.arm.n
         M_A, M_Al, M_l, T, J_B = t["M_A"], t["M_Al"], t["M_l"], t["T"], t["J_B"]
         eps, lam = cp["damping.threshold"], cp["damping.max"]
-        A_inv, factor_A = _damped_inv2(M_Al @ M_Al.T, eps, lam)     # damped (M_Al M_Al^T)^-1
+        A_inv, factor_A = damped_inv2(M_Al @ M_Al.T, eps, lam)     # damped (M_Al M_Al^T)^-1
         pinv = M_Al.T @ A_inv
         Ml_inv_AlT = ca.solve(M_l, M_Al.T)
-        B_inv, factor_B = _damped_inv2(M_Al @ Ml_inv_AlT, eps, lam)
+        B_inv, factor_B = damped_inv2(M_Al @ Ml_inv_AlT, eps, lam)
         dyn_inv = Ml_inv_AlT @ B_inv                           # (24)
         dyn = cp["dyn_consistent"] > 0.5
         G_inv = ca.if_else(dyn, dyn_inv, pinv)

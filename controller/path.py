@@ -26,7 +26,7 @@ import numpy as np
 
 from ..plant.description import DescriptionError
 from ..plant.parameters import POSITIVE_TIME, Parameter, check_values
-from .trajectory import _quintic
+from .trajectory import quintic
 
 OUTPUTS = ["p_des", "v_des", "a_des", "f_des"]
 KIND = {"pause": 0, "line": 1, "arc": 2}
@@ -84,7 +84,7 @@ def path_expressions(t, w, n_segments: int = N_SEGMENTS):
     t0 = v["path.t_start"]
     for i in range(1, n_segments + 1):
         kind, d = v[f"seg{i}.kind"], ca.fmax(v[f"seg{i}.duration"], 1e-12)
-        s, ds, dds = _quintic((t - t0) / d)
+        s, ds, dds = quintic((t - t0) / d)
         sd, sdd = ds / d, dds / d ** 2
         rel = v[f"seg{i}.a"] * e1 + v[f"seg{i}.b"] * e2
         # line: d = rel s
@@ -101,7 +101,7 @@ def path_expressions(t, w, n_segments: int = N_SEGMENTS):
             vel = vel + ca.if_else(on, acc_list[1], ca.SX.zeros(3))
             acc = acc + ca.if_else(on, acc_list[2], ca.SX.zeros(3))
         t0 = t0 + v[f"seg{i}.duration"]
-    q, _, _ = _quintic((t - v["path.t_force"]) / ca.fmax(v["path.t_ramp"], 1e-12))
+    q, _, _ = quintic((t - v["path.t_force"]) / ca.fmax(v["path.t_ramp"], 1e-12))
     return pos, vel, acc, v["path.f_peak"] * q
 
 

@@ -66,10 +66,10 @@ RNS-C (the model of plant/rns_spatial.py, everything in A's = the EE frame, R = 
   Option ``tilde_without_base`` zeroes m0 only: with I0 also removed, joint 1 would move no inertia and
   M_l, M5 would be singular.
   Linear algebra: unrolled Cholesky (SPD matrices) and Householder QR (M_Al^+ = Q R^-T from M_Al^T = Q R,
-  I - M_Al^+ M_Al = I - Q Q^T; J G) instead of ca.solve / ca.inv, which lose digits here (note above ``chol_solve``).
+  I - M_Al^+ M_Al = I - Q Q^T; J G) instead of ca.solve / ca.inv, which lose digits here (controller/linalg.py).
 
 cond_mobility: SX has no eigenvalue solver, so the eigenvalues of the symmetric 6x6 matrix are computed by
-a fixed number (``JACOBI_SWEEPS``) of unrolled cyclic Jacobi sweeps (exact to round-off for the
+a fixed number (``LAW_SWEEPS``; ``linalg.sym_eig_jacobi``) of unrolled Jacobi sweeps (exact to round-off for the
 matrices met here, tested against numpy); cond = max/min of the diagonal. The matrix mixes units
 (1/kg, 1/(kg m), 1/(kg m^2) blocks), so its condition number depends on the length unit.
 """
@@ -80,15 +80,16 @@ import numpy as np
 
 from ..plant import ArmModel, SpatialRNSModel, panda
 from ..plant.description import DescriptionError
-from ..plant.recursive import RecursiveArm, dM_Al_T_times, force_to_parent, rns_terms
+from ..plant.algebra import force_to_parent
+from ..plant.recursive import RecursiveArm, dM_Al_T_times, rns_terms
 from ..plant.parameters import Parameter, override
-from .laws import KINDS                 # the laws' kinds, defined once (controller/laws.py)
+from .kinds import KINDS, check_kind
+from .linalg import (back_substitute, blkdiag2, chol_solve, chol_solve_fast, cholesky, cond_spd_trig,
+                     damped_right_inverse, damping_spd, gram, householder_qr, pinv_wide, qr_solve, qr_solve_vec,
+                     trace_scale, tri_solve)
 
-FB_MODES = {"consistent": 0, "delayed": 1, "zero": 2}
 INPUTS = ["theta", "theta_dot", "w_meas", "V_dot_ref", "w_ref", "base_wrench", "c", "p"]
 OUTPUTS = ["tau", "cond_mobility", "kinetic_energy", "F_B", "damping_factor"]
-COND_CAP = 1e16         # cond_mobility of a (numerically) singular mobility tensor
-JACOBI_SWEEPS = 8
 LAW_SWEEPS = 5          # the laws' cond_mobility: converged to round-off after 5 round-robin sweeps on the Panda
 
 
@@ -119,288 +120,14 @@ DAMPING_MAX = 1e-3
 
 
 def damping(A, cp, sweeps: int = LAW_SWEEPS):
-    """(cond, factor, lambda^2 of A) for the symmetric positive semi-definite mobility tensor A.
-
-    s = lambda_min / lambda_max (Jacobi eigenvalues); factor = 1 - (s / threshold)^2 when s < threshold, else
-    exactly 0; lambda^2 = damping.max * lambda_max * factor. cond = 1 / s, capped at COND_CAP."""
-    lam = sym_eig_jacobi(A, sweeps)
-    hi, lo = lam[0], lam[0]
-    for x in lam[1:]:
-        hi, lo = ca.fmax(hi, x), ca.fmin(lo, x)
-    ratio = ca.fmax(lo, 0) / ca.fmax(hi, 1e-300)
-    eps = cp["damping.threshold"]
-    factor = ca.if_else(ratio < eps, 1 - (ratio / ca.fmax(eps, 1e-300)) ** 2, 0)
-    cond = ca.if_else(ratio > 1 / COND_CAP, hi / ca.fmax(lo, 1e-300), COND_CAP)
-    return cond, factor, cp["damping.max"] * hi * factor
-
-
-def _trace_scale(A):
-    """trace(A) / n: the scale of a damping added to A (between lambda_max / n and lambda_max)."""
-    return sum(A[i, i] for i in range(A.shape[0])) / A.shape[0]
-
-
-def damped_right_inverse(A, B, lam2):
-    """A^T (A A^T + lam2 I)^-1 B: the damped least-squares solution of A X = B (any shape, lam2 > 0)."""
-    return A.T @ chol_solve_fast(A @ A.T + lam2 * ca.DM.eye(A.shape[0]), B)
+    """(cond, factor, lambda^2 of A) for the symmetric positive semi-definite mobility tensor A: the rule of
+    ``linalg.damping_spd`` with the law's ``damping.threshold`` and ``damping.max`` (cond capped at COND_MAX)."""
+    return damping_spd(A, cp["damping.threshold"], cp["damping.max"], sweeps)
 
 
 def spatial_controller_vector(**overrides) -> np.ndarray:
     """The vector ``c`` with some entries replaced, by name (e.g. ``k_null=1.0``)."""
     return override(spatial_controller_parameters(), overrides, "spatial controller")
-
-
-# --------------------------------------------------------------------------- stable SX linear algebra
-# casadi's ca.solve on SX factorises by (modified) Gram-Schmidt QR, and ca.inv expands cofactors; with the
-# m0-sized RNS matrices (entries ~1e4..1e8) either loses 3-5 digits (measured: pinv(M_Al) to ~4e-12 for
-# cond(M_Al) ~ 34). These unrolled Cholesky / Householder versions are backward stable (pinv to ~1e-15).
-
-def _entries(A):
-    return [[A[i, j] for j in range(A.shape[1])] for i in range(A.shape[0])]
-
-
-def chol_solve(A, B):
-    """X = A^-1 B for a symmetric positive definite A (unrolled Cholesky, no pivoting needed)."""
-    n = A.shape[0]
-    a = _entries(A)
-    L = [[0] * n for _ in range(n)]
-    for j in range(n):
-        d = a[j][j] - sum(L[j][k] * L[j][k] for k in range(j))
-        L[j][j] = ca.sqrt(d)
-        for i in range(j + 1, n):
-            L[i][j] = (a[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
-    cols = []
-    for c in range(B.shape[1]):
-        y = [0] * n
-        for i in range(n):                      # L y = b
-            y[i] = (B[i, c] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
-        x = [0] * n
-        for i in reversed(range(n)):            # L^T x = y
-            x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
-        cols.append(ca.vertcat(*x))
-    return ca.horzcat(*cols)
-
-
-def householder_qr(A):
-    """Thin QR of a tall (m >= n) matrix by Householder reflections: (Q (m x n), R (n x n) upper)."""
-    m, n = A.shape
-    a = _entries(A)
-    vs = []
-    for k in range(n):
-        x = [a[i][k] for i in range(k, m)]
-        norm = ca.sqrt(sum(xi * xi for xi in x))
-        alpha = -ca.if_else(x[0] >= 0, 1, -1) * norm
-        v = [x[0] - alpha] + x[1:]
-        vtv = ca.fmax(sum(vi * vi for vi in v), 1e-300)
-        for j in range(k, n):
-            f = 2 * sum(v[i - k] * a[i][j] for i in range(k, m)) / vtv
-            for i in range(k, m):
-                a[i][j] = a[i][j] - f * v[i - k]
-        vs.append((v, vtv))
-    R = ca.vertcat(*[ca.horzcat(*[a[i][j] if j >= i else 0 for j in range(n)]) for i in range(n)])
-    q = [[1 if i == j else 0 for j in range(n)] for i in range(m)]     # Q = H_0 ... H_{n-1} [I; 0]
-    for k in reversed(range(n)):
-        v, vtv = vs[k]
-        for j in range(n):
-            f = 2 * sum(v[i - k] * q[i][j] for i in range(k, m)) / vtv
-            for i in range(k, m):
-                q[i][j] = q[i][j] - f * v[i - k]
-    Q = ca.vertcat(*[ca.horzcat(*q[i]) for i in range(m)])
-    return Q, R
-
-
-def _back_substitute(R, B, transpose=False):
-    """X = R^-1 B (R upper triangular) or, with ``transpose``, X = R^-T B."""
-    n = R.shape[0]
-    cols = []
-    for c in range(B.shape[1]):
-        x = [0] * n
-        order = range(n) if transpose else reversed(range(n))
-        for i in order:
-            if transpose:
-                x[i] = (B[i, c] - sum(R[k, i] * x[k] for k in range(i))) / R[i, i]
-            else:
-                x[i] = (B[i, c] - sum(R[i, k] * x[k] for k in range(i + 1, n))) / R[i, i]
-        cols.append(ca.vertcat(*x))
-    return ca.horzcat(*cols)
-
-
-def qr_solve(A, B):
-    """X = A^-1 B for a square A (Householder QR)."""
-    Q, R = householder_qr(A)
-    return _back_substitute(R, Q.T @ B)
-
-
-def cholesky(A):
-    """The lower-triangular L of A = L L^T (symmetric positive definite A; unrolled)."""
-    n = A.shape[0]
-    L = [[0] * n for _ in range(n)]
-    for j in range(n):
-        L[j][j] = ca.sqrt(A[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
-        inv = 1 / L[j][j]
-        for i in range(j + 1, n):
-            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv
-    return ca.vertcat(*[ca.horzcat(*row) for row in L])
-
-
-def tri_solve(L, B, transpose=False):
-    """L^-1 B (forward substitution) or, with ``transpose``, L^-T B, for a lower-triangular L."""
-    n = L.shape[0]
-    cols = []
-    for c in range(B.shape[1]):
-        x = [0] * n
-        for i in (reversed(range(n)) if transpose else range(n)):
-            if transpose:
-                x[i] = (B[i, c] - sum(L[k, i] * x[k] for k in range(i + 1, n))) / L[i, i]
-            else:
-                x[i] = (B[i, c] - sum(L[i, k] * x[k] for k in range(i))) / L[i, i]
-        cols.append(ca.vertcat(*x))
-    return ca.horzcat(*cols)
-
-
-def chol_solve_fast(A, B):
-    """``chol_solve`` with the reciprocals of L's diagonal computed once (multiplications in the solves)."""
-    L = cholesky(A)
-    n = A.shape[0]
-    inv = [1 / L[i, i] for i in range(n)]
-    cols = []
-    for c in range(B.shape[1]):
-        y = [0] * n
-        for i in range(n):
-            y[i] = (B[i, c] - sum(L[i, k] * y[k] for k in range(i))) * inv[i]
-        x = [0] * n
-        for i in reversed(range(n)):
-            x[i] = (y[i] - sum(L[k, i] * x[k] for k in range(i + 1, n))) * inv[i]
-        cols.append(ca.vertcat(*x))
-    return ca.horzcat(*cols)
-
-
-def qr_solve_vec(A, b):
-    """x = A^-1 b for a square A by Householder QR, the reflections applied to b (Q not formed)."""
-    n = A.shape[0]
-    a = _entries(A)
-    y = [b[i] for i in range(n)]
-    for k in range(n):
-        x = [a[i][k] for i in range(k, n)]
-        norm = ca.sqrt(sum(xi * xi for xi in x))
-        alpha = -ca.if_else(x[0] >= 0, 1, -1) * norm
-        v = [x[0] - alpha] + x[1:]
-        beta = 2 / ca.fmax(sum(vi * vi for vi in v), 1e-300)
-        for j in range(k + 1, n):
-            f = beta * sum(v[i - k] * a[i][j] for i in range(k, n))
-            for i in range(k, n):
-                a[i][j] = a[i][j] - f * v[i - k]
-        a[k][k] = alpha
-        f = beta * sum(v[i - k] * y[i] for i in range(k, n))
-        for i in range(k, n):
-            y[i] = y[i] - f * v[i - k]
-    xs = [0] * n
-    for i in reversed(range(n)):
-        xs[i] = (y[i] - sum(a[i][k] * xs[k] for k in range(i + 1, n))) / a[i][i]
-    return ca.vertcat(*xs)
-
-
-def _gram(Y):
-    """Y^T Y, symmetric by construction (the upper triangle computed)."""
-    m = Y.shape[1]
-    G = [[0] * m for _ in range(m)]
-    for i in range(m):
-        for j in range(i, m):
-            G[i][j] = G[j][i] = ca.dot(Y[:, i], Y[:, j])
-    return ca.vertcat(*[ca.horzcat(*row) for row in G])
-
-
-def pinv_wide(A):
-    """(A^+, Q): the pseudoinverse A^T (A A^T)^-1 of a wide full-row-rank A via A^T = Q R, A^+ = Q R^-T,
-    and Q, whose columns span the row space of A (I - A^+ A = I - Q Q^T)."""
-    Q, R = householder_qr(A.T)
-    return Q @ _back_substitute(R, ca.SX.eye(R.shape[0]), transpose=True), Q
-
-
-# --------------------------------------------------------------------------- eigenvalues
-
-def _round_robin(n):
-    """A parallel (round-robin) ordering of the n (n - 1) / 2 pairs: n - 1 rounds of disjoint pairs (n even;
-    odd n gets a dummy). Rotations within a round are independent, which shortens the generated code's
-    dependency chains; it converges like the cyclic ordering (tested)."""
-    m = n + (n % 2)
-    players, out = list(range(m)), []
-    for _ in range(m - 1):
-        out += [tuple(sorted((players[i], players[m - 1 - i]))) for i in range(m // 2)]
-        players = [players[0], players[-1]] + players[1:-1]
-    return [(p, q) for p, q in out if q < n]
-
-
-def sym_eig_jacobi(A, sweeps: int = JACOBI_SWEEPS):
-    """Eigenvalues (unordered) of a symmetric matrix by ``sweeps`` unrolled Jacobi sweeps (SX-safe).
-
-    Each rotation zeroes a_pq with t = tan(phi) = 2 a_pq sgn(d) / (|d| + sqrt(d^2 + 4 a_pq^2)), d = a_qq - a_pp
-    (the smaller root: |phi| <= pi/4), c = 1/sqrt(1 + t^2), s = t c, and updates only the two rows/columns
-    p, q of the symmetric matrix (no trigonometric functions; a_pq = d = 0 gives t = 0). Pairs in the
-    round-robin order of ``_round_robin``.
-    """
-    n = A.shape[0]
-    a = [[A[i, j] for j in range(n)] for i in range(n)]
-    pairs = _round_robin(n)
-    for _ in range(sweeps):
-        for p, q in pairs:
-            apq, d = a[p][q], a[q][q] - a[p][p]
-            den = ca.fmax(ca.fabs(d) + ca.sqrt(d * d + 4 * apq * apq), 1e-300)
-            t = ca.copysign(2, d) * apq / den
-            c = 1 / ca.sqrt(1 + t * t)
-            s = t * c
-            for r in range(n):
-                if r in (p, q):
-                    continue
-                arp, arq = a[r][p], a[r][q]
-                a[r][p] = a[p][r] = c * arp - s * arq
-                a[r][q] = a[q][r] = s * arp + c * arq
-            a[p][p], a[q][q] = a[p][p] - t * apq, a[q][q] + t * apq
-            a[p][q] = a[q][p] = 0
-    return [a[i][i] for i in range(n)]
-
-
-def cond_spd(A, sweeps: int = JACOBI_SWEEPS):
-    """2-norm condition number of a symmetric positive definite matrix (Jacobi eigenvalues)."""
-    lam = sym_eig_jacobi(A, sweeps)
-    hi, lo = lam[0], lam[0]
-    for x in lam[1:]:
-        hi, lo = ca.fmax(hi, x), ca.fmin(lo, x)
-    return hi / lo
-
-
-def _sym_eig_jacobi_trig(A, sweeps: int = JACOBI_SWEEPS):
-    """The first version of ``sym_eig_jacobi`` (cyclic order, atan2/cos/sin per rotation, full row and column
-    updates), kept for the expanded laws so that they stay the original ones."""
-    n = A.shape[0]
-    a = [[A[i, j] for j in range(n)] for i in range(n)]
-    for _ in range(sweeps):
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                # rotation in the (p, q) plane that zeroes a_pq; atan2 keeps a_pq = 0 NaN-free
-                phi = 0.5 * ca.atan2(2 * a[p][q], a[q][q] - a[p][p])
-                c, s = ca.cos(phi), ca.sin(phi)
-                for k in range(n):               # columns: A <- A G
-                    akp, akq = a[k][p], a[k][q]
-                    a[k][p], a[k][q] = c * akp - s * akq, s * akp + c * akq
-                for k in range(n):               # rows: A <- G^T A
-                    apk, aqk = a[p][k], a[q][k]
-                    a[p][k], a[q][k] = c * apk - s * aqk, s * apk + c * aqk
-                a[p][q] = a[q][p] = 0            # exactly zero in exact arithmetic; drop the round-off
-    return [a[i][i] for i in range(n)]
-
-
-def _cond_spd_trig(A, sweeps: int = JACOBI_SWEEPS):
-    """2-norm condition number of a symmetric positive definite matrix (Jacobi eigenvalues)."""
-    lam = _sym_eig_jacobi_trig(A, sweeps)
-    hi, lo = lam[0], lam[0]
-    for x in lam[1:]:
-        hi, lo = ca.fmax(hi, x), ca.fmin(lo, x)
-    return hi / lo
-
-
-def _blkdiag2(R):
-    Z = ca.SX.zeros(3, 3)
-    return ca.vertcat(ca.horzcat(R, Z), ca.horzcat(Z, R))
 
 
 class SpatialController:
@@ -409,8 +136,7 @@ class SpatialController:
     def __init__(self, arm: ArmModel, kind: str, expanded: bool = False):
         """``expanded``: build from the expanded matrices of ArmModel / SpatialRNSModel (the first version, kept
         for comparison: same outputs, ~4x the generated C) instead of the recursive dynamics (plant/recursive.py)."""
-        if kind not in KINDS:
-            raise DescriptionError(f"unknown controller kind {kind!r}; expected one of {KINDS}")
+        check_kind(kind)
         self.arm, self.kind, self.expanded = arm, kind, expanded
         self.rns = SpatialRNSModel(arm)
         self.rec = RecursiveArm(arm.desc)
@@ -477,7 +203,7 @@ class SpatialController:
         J = rec.jacobian(pose)
         L = cholesky(M)
         Y = tri_solve(L, J.T)
-        mobility = _gram(Y)
+        mobility = gram(Y)
         cond, factor, lam2 = damping(mobility, cp)
         mobility_d = mobility + lam2 * ca.DM.eye(6)             # lam2 = 0 exactly away from singularities
         k = cp["k_null"]
@@ -518,19 +244,19 @@ class SpatialController:
 
         L = cholesky(M)
         YJ = tri_solve(L, J.T)
-        cond, factor, _ = damping(_gram(YJ), cp)               # J M^-1 J^T in frame A: the singularity measure
+        cond, factor, _ = damping(gram(YJ), cp)               # J M^-1 J^T in frame A: the singularity measure
         active = factor > 0
         AAt = M_Al @ M_Al.T
-        lam2_A = cp["damping.max"] * factor * _trace_scale(AAt)   # relative to M_Al M_Al^T's scale
+        lam2_A = cp["damping.max"] * factor * trace_scale(AAt)   # relative to M_Al M_Al^T's scale
 
         Q, Rq = householder_qr(M_Al.T)                        # M_Al^+ = Q Rq^-T, I - M_Al^+ M_Al = I - Q Q^T
         Y = chol_solve_fast(M_l, M_Al.T)                           # M_l^-1 M_Al^T; (24) = Y W^-1, W = M_Al Y
         W = M_Al @ Y
         W = 0.5 * (W + W.T)
-        W_d = W + cp["damping.max"] * factor * _trace_scale(W) * ca.DM.eye(6)
+        W_d = W + cp["damping.max"] * factor * trace_scale(W) * ca.DM.eye(6)
 
         def pinv_apply(v):                                    # M_Al^+ v, damped near singularities
-            return ca.if_else(active, damped_right_inverse(M_Al, v, lam2_A), Q @ _back_substitute(Rq, v, transpose=True))
+            return ca.if_else(active, damped_right_inverse(M_Al, v, lam2_A), Q @ back_substitute(Rq, v, transpose=True))
 
         def G_apply(v):                                       # G v
             return ca.if_else(dyn, Y @ chol_solve_fast(W_d, v), pinv_apply(v))
@@ -542,7 +268,7 @@ class SpatialController:
             return ca.if_else(dyn, v - Y @ chol_solve_fast(W_d, M_Al @ v), P_pinv(v))
 
         # (M_Al^+)^T thd = Rq^-1 Q^T thd (damped: (M_Al M_Al^T + lam2 I)^-1 M_Al thd)
-        y = ca.if_else(active, chol_solve_fast(AAt + lam2_A * ca.DM.eye(6), M_Al @ thd), _back_substitute(Rq, Q.T @ thd))
+        y = ca.if_else(active, chol_solve_fast(AAt + lam2_A * ca.DM.eye(6), M_Al @ thd), back_substitute(Rq, Q.T @ thd))
         thdd_RL = P_pinv(dM_Al_T_times(rec, t, thd, y))       # (dM_Al/dt)^T y without differentiating the graph
         v_null = -cp["k_null"] * thd                                          # (23)
         if posture_acc is not None:                                           # + the posture PD's stiffness
@@ -563,14 +289,14 @@ class SpatialController:
         # consistent F_B (docstring of the module)
         dF = F_A_meas - F_A_ref
         YK = tri_solve(L, K.T)
-        D = M_A - _gram(YK)
+        D = M_A - gram(YK)
         yJ = YJ @ dF
         d = chol_solve_fast(0.5 * (D + D.T), dF - YK.T @ yJ)
         e = tri_solve(L, yJ - YK @ d, transpose=True)
         B = ca.if_else(dyn, Y, Q)
         JB, rhs = J @ B, V_A_dot_ref - t["Jdot_qd"] - J @ thdd_n + d
         JBt = JB @ JB.T
-        x_d = damped_right_inverse(JB, rhs, cp["damping.max"] * factor * _trace_scale(JBt))
+        x_d = damped_right_inverse(JB, rhs, cp["damping.max"] * factor * trace_scale(JBt))
         x = ca.if_else(active, x_d, qr_solve_vec(JB, rhs))
         thdd_d = thdd_n + B @ x
         FA = M_A @ V_A_dot_ref + M_Al @ thdd_d + t["CG_A"] - F_A_ref
@@ -597,7 +323,7 @@ class SpatialController:
         F_ref = M_e @ V_dot_ref + C_e + G_e - w_ref
         J_M = Minv_JT @ M_e                                   # inertia-weighted inverse J_M#
         tau = J.T @ F_ref + (ca.DM.eye(n) - J.T @ J_M.T) @ (-M @ (cp["k_null"] * thd))
-        return tau, _cond_spd_trig(mobility), 0.5 * ca.dot(thd, M @ thd), ca.SX.zeros(6)
+        return tau, cond_spd_trig(mobility), 0.5 * ca.dot(thd, M @ thd), ca.SX.zeros(6)
 
     # ----------------------------------------------------------------- RNS-C (expanded, for comparison)
     def _rns_expanded(self, th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p):
@@ -610,7 +336,7 @@ class SpatialController:
         t = self.rns.terms(th, thd, p_t)
         M_A, M_Al, M_l, T, J_B, J = t["M_A"], t["M_Al"], t["M_l"], t["T"], t["J_B"], t["J"]
         M, b_N = t["M_N"], t["b_N"]                           # the fixed-base joint inertia and bias (B-free)
-        R6 = _blkdiag2(t["R_ee"])
+        R6 = blkdiag2(t["R_ee"])
         V_A = J @ thd
         # world [a; alpha] of the EE point -> d/dt of the body twist (frame A rotates with w_A)
         V_A_dot_ref = R6.T @ V_dot_ref - ca.vertcat(ca.cross(V_A[3:6], V_A[0:3]), ca.SX.zeros(3))
@@ -656,7 +382,7 @@ class SpatialController:
         tau_cons = M @ (thdd_d + e) + b_N - J.T @ F_A_meas
         F_B = ca.if_else(mode < 0.5, F_cons, F_given)
         tau = ca.if_else(mode < 0.5, tau_cons, tau_given)
-        cond = _cond_spd_trig(J @ Minv_JT)                          # frame A: same eigenvalues as the world's
+        cond = cond_spd_trig(J @ Minv_JT)                          # frame A: same eigenvalues as the world's
         return tau, cond, 0.5 * ca.dot(thd, M @ thd), F_B
 
 

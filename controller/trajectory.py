@@ -58,7 +58,7 @@ def trajectory_parameters(n_waypoints: int = 3, waypoints=(0.0, math.radians(45.
     return params
 
 
-def _quintic(s):
+def quintic(s):
     """q, dq/ds, d2q/ds2 of the rest-to-rest quintic on s in [0, 1] (s is clipped outside)."""
     sc = ca.fmin(ca.fmax(s, 0), 1)
     inside = ca.logic_and(s > 0, s < 1)
@@ -117,13 +117,13 @@ def trajectory_expressions(t, w, n_waypoints: int):
     t0 = t_start
     for i in range(n - 1):
         d = ca.fmax(du[i], 1e-12)
-        q, dq, ddq = _quintic((t - t0) / d)
+        q, dq, ddq = quintic((t - t0) / d)
         delta = wp[i + 1] - wp[i]
         phi = phi + delta * q
         dphi = dphi + delta * dq / d
         ddphi = ddphi + delta * ddq / d ** 2
         t0 = t0 + du[i]
-    fq, _, _ = _quintic((t - t_start) / ca.fmax(t_ramp, 1e-12))
+    fq, _, _ = quintic((t - t_start) / ca.fmax(t_ramp, 1e-12))
     return radius * phi, radius * dphi, radius * ddphi, f_peak * fq
 
 

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from helpers import rel
 
-from rnsfmu.controller.spatial import SpatialController, _panda_arm, spatial_controller_vector, sym_eig_jacobi
+from rnsfmu.controller.linalg import sym_eig_jacobi
+from rnsfmu.controller.spatial import SpatialController, _panda_arm, spatial_controller_vector
 from rnsfmu.plant import ArmModel, SpatialRNSModel, panda, paper_arm
 from rnsfmu.plant.recursive import RecursiveArm, dM_Al_T_times, rns_terms
 from rnsfmu.plant.table import TablePlant

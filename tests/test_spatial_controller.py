@@ -13,8 +13,8 @@ import pinocchio as pin
 import pytest
 from helpers import rel
 
-from rnsfmu.controller.spatial import (INPUTS, OUTPUTS, cond_spd, example_inputs, panda_law_functions,
-                                       spatial_controller_vector)
+from rnsfmu.controller.linalg import cond_spd
+from rnsfmu.controller.spatial import INPUTS, OUTPUTS, example_inputs, panda_law_functions, spatial_controller_vector
 from rnsfmu.plant import ArmModel, SpatialRNSModel, panda
 from rnsfmu.plant.description import panda_urdf_path
 
