@@ -187,9 +187,12 @@ def vet_fmu(data: bytes, label: str) -> zipfile.ZipFile:
     return z
 
 
-def extract(z: zipfile.ZipFile, dest, label: str) -> Path:
-    """Extract the vetted zip ``z`` below the new folder ``dest`` (created; must not exist)."""
+def extract(z: zipfile.ZipFile, dest, label: str, keep=None) -> Path:
+    """Extract the vetted zip ``z`` below the new folder ``dest`` (created; must not exist); with ``keep``
+    (member name -> bool) only the members it keeps (every member is vetted all the same)."""
     infos = vet(z, label)
+    if keep is not None:
+        infos = [i for i in infos if keep(i.filename)]
     dest = Path(dest)
     dest.mkdir(parents=False, exist_ok=False)
     root = dest.resolve()

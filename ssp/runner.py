@@ -10,10 +10,10 @@ all components from the previous step's outputs; this runner:
    compared by their SI base-unit signature); every FMU input is connected exactly once;
    every bound parameter exists in the FMU as a parameter with the same type (and unit);
    the step size is > 0 and divides the stop time;
-2. instantiates each FMU (``fmpy.fmi2.FMU2Slave`` on the extracted archive), sets the
-   parameters of its bindings, enters and exits initialisation mode, then propagates the
-   outputs to the inputs in data-flow order (so the first controller output already uses
-   the plant's initial outputs);
+2. instantiates each FMU (``fmpy.fmi2.FMU2Slave`` on its extracted binaries, resources and model
+   description: ``needed_to_run``), sets the parameters of its bindings, enters and exits initialisation
+   mode, then propagates the outputs to the inputs in data-flow order (so the first controller output
+   already uses the plant's initial outputs);
 3. steps with the fixed step h, at t_k = t_0 + k h, k = 0 .. N:
 
    * ``gauss-seidel``: the outputs of the components without direct feedthrough are read;
@@ -25,6 +25,11 @@ all components from the previous step's outputs; this runner:
 
    Row k records every output at t_k computed from the inputs at t_k, and every input as set
    at t_k (the value held over [t_k, t_k+1]); at t_N the inputs are set but nothing steps.
+
+   The loop calls each FMU's own fmi2GetReal / fmi2SetReal / fmi2DoStep (``instance.RawCalls``: none of fmpy's
+   work per call), gathers each component's inputs by one index array and records the rows into blocks; it runs
+   in C (``native``: compiled once with the system's C compiler and cached) unless there is no compiler (or
+   ``loop="python"``), then in Python: the same calls in the same order, the same bits.
 
 Any FMI call that returns fmi2Error/fmi2Fatal raises :class:`SSPRunError` naming the component,
 the call, the time and the FMU's log messages; the rows up to the failure are attached
@@ -38,6 +43,7 @@ import shutil
 import tempfile
 import time as _time
 import zipfile
+from collections import namedtuple
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -221,13 +227,23 @@ def feedthrough(md) -> bool:
     return False
 
 
+_Component = namedtuple("_Component", "name source connectors bindings")   # an ssd:Component of the (valid) SSD
+_Connector = namedtuple("_Connector", "name kind")
+
+
+def needed_to_run(member: str) -> bool:
+    """Whether an FMU's member is extracted for a run: its modelDescription.xml, ``binaries/`` (the shared library
+    and what it loads) and ``resources/`` (the fmuResourceLocation it is given); not ``sources/``,
+    ``documentation/`` nor the icon, which no co-simulation import reads (the whole FMU is vetted all the same)."""
+    return member == "modelDescription.xml" or member.startswith(("binaries/", "resources/"))
+
+
 def load(path, extract_dir, extra=None) -> SystemInfo:
     """Check the archive ``path`` (see the module docstring) and extract its FMUs into ``extract_dir``.
 
     ``extra``: {component: [(label, .ssv bytes), ...]}, parameter sets applied after the archive's own bindings
     (a later value of a parameter wins, as with several ParameterBindings), checked the same way."""
     from fmpy import read_model_description
-    from fmpy.ssp.ssd import read_ssd
     path = Path(path)
     if not path.is_file():
         raise SSPError(f"{path}: no such file")
@@ -249,7 +265,10 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
         if root.find("ssd:System/ssd:Elements/ssd:System", NS) is not None:
             raise SSPError(f"{where(fname, root.find('ssd:System/ssd:Elements/ssd:System', NS))}: nested systems "
                            f"are not supported")
-        # every referenced .ssv must exist and be valid before fmpy reads it (its message would be misleading)
+        sdr = root.find("ssd:System/ssd:Elements/ssd:SignalDictionaryReference", NS)
+        if sdr is not None:
+            raise SSPError(f"{where(fname, sdr)}: SignalDictionaryReference elements are not supported")
+        # every referenced .ssv must exist and be valid
         ssvs = {}
         for pb in root.iterfind(".//ssd:ParameterBinding", NS):
             src = pb.get("source")
@@ -262,7 +281,6 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
             ssv_data = _read_member(z, src, path, where(fname, pb))
             archive.no_doctype(ssv_data, f"{path.name}/{src}")
             ssvs[src] = _parameter_set(ssv_data, f"{path.name}/{src}")
-        ssd = read_ssd(str(path), validate=False)
         units = sspxml.unit_definitions(tree)
         ctypes_ = sspxml.connector_types(tree)
         start, stop, step = sspxml.default_experiment(tree, fname)
@@ -276,8 +294,11 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
         extract_dir = Path(extract_dir)
         comps: list[ComponentInfo] = []
         extracted = 0
-        for i, comp in enumerate(ssd.system.elements):
-            el = comp_el[comp.name]
+        for i, el in enumerate(elements):
+            comp = _Component(el.get("name"), el.get("source"),
+                              [_Connector(c.get("name"), c.get("kind"))
+                               for c in el.iterfind("ssd:Connectors/ssd:Connector", NS)],
+                              [b.get("source") for b in el.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS)])
             impl = el.get("implementation", "any")
             if impl == "ModelExchange":
                 raise SSPError(f"{where(fname, el)}: implementation ModelExchange is not supported")
@@ -289,7 +310,7 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
                     raise SSPError(f"{where(fname, el)}: the components' FMUs extract to more than "
                                    f"{archive.MAX_TOTAL_BYTES:,} bytes in all; refused")
                 # the folder is named by the component's position, never by a name from the archive
-                unzipdir = archive.extract(fz, extract_dir / f"component{i}", label)
+                unzipdir = archive.extract(fz, extract_dir / f"component{i}", label, keep=needed_to_run)
             try:
                 md = read_model_description(str(unzipdir), validate=False)
             except Exception as e:  # noqa: BLE001
@@ -315,7 +336,7 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
                     raise SSPError(f"{loc}: unit {unit!r} is not defined in ssd:Units")
                 if typ == "Real" and not _units_equal(unit, v.unit, units):
                     raise SSPError(f"{loc}: unit {unit!r} but the FMU's variable has unit {v.unit!r}")
-            bound = [(f"{path.name}/{pb.source}", ssvs[pb.source]) for pb in comp.parameterBindings]
+            bound = [(f"{path.name}/{src}", ssvs[src]) for src in comp.bindings]
             for label_, data_ in (extra or {}).get(comp.name, []):     # after the archive's: they win
                 bound.append((label_, _parameter_set(data_, label_)))
             for src_label, pset in bound:
@@ -376,7 +397,7 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
                 raise SSPError(f"{fname}: input {c.name}.{v.name} (component {c.name!r}, line {c.line}) "
                                f"is not connected")
     order = _data_flow_order(comps, conns, fname)
-    return SystemInfo(path, ssd.name or root.get("name"), comps, conns, start, stop, step, order)
+    return SystemInfo(path, root.get("name"), comps, conns, start, stop, step, order)
 
 
 def _data_flow_order(comps, conns, fname) -> list[str]:
@@ -488,19 +509,27 @@ class _NoProgress:
 
 
 class _Rows:
-    """Recorded rows in blocks of ``BLOCK`` (``new_block``, filled by the caller): memory follows the run, not its
-    announced length."""
+    """Recorded rows in blocks of ``BLOCK``: memory follows the run, not its announced length. The stepping loops
+    fill the blocks of ``new_block`` themselves (and know how many rows they wrote); ``append`` adds one row."""
     BLOCK = 4096
 
     def __init__(self, width: int):
-        self.width, self.blocks = width, []
+        self.width, self.blocks, self.n = width, [], 0
 
     def new_block(self) -> np.ndarray:
         self.blocks.append(np.empty((self.BLOCK, self.width)))
         return self.blocks[-1]
 
-    def array(self, n: int) -> np.ndarray:
-        """The first ``n`` rows."""
+    def append(self, row: np.ndarray) -> None:
+        i = self.n % self.BLOCK
+        if i == 0:
+            self.new_block()
+        self.blocks[-1][i] = row
+        self.n += 1
+
+    def array(self, n: int | None = None) -> np.ndarray:
+        """The first ``n`` rows (default: those appended)."""
+        n = self.n if n is None else n
         if not self.blocks:
             return np.empty((0, self.width))
         return np.concatenate(self.blocks)[:n]
