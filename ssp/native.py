@@ -2,8 +2,8 @@
 the same values, without Python's cost per call (about 0.8 us a ctypes call on the 2-core machine: 6-9 us per
 communication step of a three-FMU system, against 0.1-0.3 us here).
 
-The C (``SOURCE``) is ours alone (nothing of an archive reaches it), compiled once per source, compiler and flags
-with the system's C compiler (``$CC``, else ``cc``; ``-O2 -ffp-contract=off``: the time ``t0 + k h`` and every
+The C (``SOURCE``) is ours alone (nothing of an archive reaches it), compiled once per source, compiler (its file:
+path, size, time) and flags with the system's C compiler (``$CC``, else ``cc``; ``-O2 -ffp-contract=off``: the time ``t0 + k h`` and every
 copied value bit for bit as the Python loop computes them) into a cache folder (``cache_dir()``), written under a
 temporary name and moved into place, so runs in parallel share it. Without a compiler (or when the compile fails,
 or ``RNSFMU_SSP_LOOP=python``) ``library()`` returns None and says why (``unavailable()``): the runner steps in
@@ -123,11 +123,13 @@ def _build(folder: Path):
     cc = _compiler()
     if not cc:
         return None, "no C compiler ($CC, cc or gcc)"
-    try:
-        version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=60).stdout
-    except (OSError, subprocess.SubprocessError) as e:
-        return None, f"{cc} --version failed: {e}"
-    key = hashlib.sha256("\0".join([SOURCE, *FLAGS, cc, version]).encode()).hexdigest()[:16]
+    try:      # the compiler by what it is on disk (no `cc --version` process at every run's start)
+        real = os.path.realpath(cc)
+        st = os.stat(real)
+    except OSError as e:
+        return None, f"{cc}: {e}"
+    key = hashlib.sha256("\0".join([SOURCE, *FLAGS, real, str(st.st_size), str(st.st_mtime_ns)]).encode()
+                         ).hexdigest()[:16]
     lib = folder / f"rnsfmu_ssp_loop-{key}{EXT}"
     if lib.is_file():
         return lib, None
