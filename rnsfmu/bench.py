@@ -6,7 +6,7 @@ as (max - min) / median of the repeats):
 * one evaluation of RNS-C and OS-C and one plant step (1 ms = 10 RK4 substeps), by
   - ``C harness``: the CasADi-generated C called in a loop from a small C program (-O2),
   - ``FMU ctypes``: the FMU's fmi2SetReal/fmi2DoStep/fmi2GetReal called through ctypes
-    with preallocated arrays (no fmpy layer),
+    with preallocated arrays (no fmpy layer: the runner's ``ssp.instance.RawCalls``),
   - ``fmpy FMU2Slave``: fmpy's setReal, doStep, getReal,
   - ``CasADi Python``: the casadi.Function called from Python,
   - ``numpy``: the independent numpy implementation (rnsfmu.numpy_laws), checked to give the
@@ -24,7 +24,7 @@ as (max - min) / median of the repeats):
 """
 from __future__ import annotations
 
-import ctypes
+import functools
 import hashlib
 import json
 import os
@@ -129,63 +129,46 @@ def c_harness(function: ca.Function, inputs: list, calls: int, repeats: int, wor
     return times, out
 
 
-class RawFmu:
-    """An FMU driven through ctypes directly (no fmpy layer on the hot path)."""
-
-    def __init__(self, fmu_path: Path, workdir: Path, params: dict | None = None):
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
-        md = read_model_description(str(fmu_path))
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        from .ssp.sspxml import value_type
-        types = {v.name: value_type(v) for v in md.modelVariables}
-        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path), str(workdir)),
-                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
-        self.slave.instantiate()
-        self.slave.setupExperiment(startTime=0.0)
-        self.slave.enterInitializationMode()
-        for name, value in (params or {}).items():
-            if types[name] == "Real":
-                self.slave.setReal([self.vr[name]], [float(value)])
-            elif types[name] == "Integer":
-                self.slave.setInteger([self.vr[name]], [int(round(value))])
-            else:
-                self.slave.setBoolean([self.vr[name]], [bool(value)])
-        self.slave.exitInitializationMode()
-        self.dll, self.c = self.slave.dll, self.slave.component
-
-    def arrays(self, in_names, out_names):
-        n_in, n_out = len(in_names), len(out_names)
-        return ((ctypes.c_uint * n_in)(*[self.vr[n] for n in in_names]), (ctypes.c_double * n_in)(),
-                (ctypes.c_uint * n_out)(*[self.vr[n] for n in out_names]), (ctypes.c_double * n_out)())
-
-    def close(self):
-        self.slave.terminate()
-        self.slave.freeInstance()
+def _open_fmu(fmu_path: Path, params: dict | None = None):
+    """The FMU through the runner's own instance wrapper (``ssp.instance.FmuInstance``): extracted into a folder of
+    its own, instantiated, ``params`` set by type, initialised. Its ``raw()`` calls are the runner's stepping
+    route, its ``fmu`` fmpy's FMU2Slave."""
+    from .ssp.instance import FmuInstance
+    fmu = FmuInstance.open(fmu_path, "bench")
+    try:
+        fmu.start(params or {})
+    except BaseException:
+        fmu.close()
+        raise
+    return fmu
 
 
-def _fmu_rows(fmu_path, workdir, params, in_names, in_values, out_names, expected, calls, repeats):
-    """Two rows for one FMU: set the inputs, doStep(1 ms), get the outputs, by raw ctypes and by fmpy."""
+def _fmu_rows(fmu_path, params, in_names, in_values, out_names, expected, calls, repeats):
+    """Two rows for one FMU: set the inputs, doStep(1 ms), get the outputs, by the runner's raw ctypes calls
+    (``FmuInstance.raw``, preallocated arrays) and by fmpy's FMU2Slave."""
+    from .ssp.instance import address
     rows = {}
-    raw = RawFmu(fmu_path, workdir / "ctypes", params)
-    vr_in, val_in, vr_out, val_out = raw.arrays(in_names, out_names)
-    set_real, get_real, do_step = raw.dll.fmi2SetReal, raw.dll.fmi2GetReal, raw.dll.fmi2DoStep
+    fmu = _open_fmu(fmu_path, params)
+    raw = fmu.raw()
+    vr_in, vr_out = fmu.value_refs(in_names), fmu.value_refs(out_names)
+    val_in, val_out, values_in = np.zeros(len(in_names)), np.zeros(len(out_names)), np.asarray(in_values, float)
+    a_vr_in, a_in, a_vr_out, a_out = address(vr_in), address(val_in), address(vr_out), address(val_out)
+    set_real, get_real, do_step, c = raw.set_real, raw.get_real, raw.do_step, raw.c
     n_in, n_out, state = len(in_names), len(out_names), {"t": 0.0}
 
     def ctypes_call():
-        for i, v in enumerate(in_values):
-            val_in[i] = v
-        set_real(raw.c, vr_in, n_in, val_in)
-        do_step(raw.c, ctypes.c_double(state["t"]), ctypes.c_double(1e-3), 1)
+        val_in[:] = values_in
+        set_real(c, a_vr_in, n_in, a_in)
+        do_step(c, state["t"], 1e-3, 1)
         state["t"] += 1e-3
-        get_real(raw.c, vr_out, n_out, val_out)
-        return list(val_out)
+        get_real(c, a_vr_out, n_out, a_out)
+        return val_out.copy()
 
     assert np.allclose(ctypes_call(), expected, rtol=1e-12, atol=1e-12), "FMU via ctypes disagrees"
     rows["FMU ctypes"] = _timeit(ctypes_call, calls, repeats)
-    raw.close()
-    raw = RawFmu(fmu_path, workdir / "fmpy", params)
-    slave, vin, vout, values = raw.slave, [raw.vr[n] for n in in_names], [raw.vr[n] for n in out_names], list(
+    fmu.close()
+    fmu = _open_fmu(fmu_path, params)
+    slave, vin, vout, values = fmu.fmu, [fmu.vr[n] for n in in_names], [fmu.vr[n] for n in out_names], list(
         map(float, in_values))
     state["t"] = 0.0
 
@@ -197,7 +180,7 @@ def _fmu_rows(fmu_path, workdir, params, in_names, in_values, out_names, expecte
 
     assert np.allclose(fmpy_call(), expected, rtol=1e-12, atol=1e-12), "FMU via fmpy disagrees"
     rows["fmpy FMU2Slave"] = _timeit(fmpy_call, calls, repeats)
-    raw.close()
+    fmu.close()
     return rows
 
 
@@ -222,7 +205,7 @@ def _law_rows(kind, fmus, calls, repeats, workdir):
         "f_meas", "x_des", "v_des", "a_des", "f_des", "base_force_x", "base_force_z"]
     fmu_params = dict(zip(sc.controller_names, sc.c)) | dict(zip(plant.arm.layout.names, sc.p))
     n_py = max(calls // 20, 200)
-    rows |= _fmu_rows(fmus[f"rnsfmu_{kind}_controller"], workdir / f"fmu_{kind}", fmu_params, in_names,
+    rows |= _fmu_rows(fmus[f"rnsfmu_{kind}_controller"], fmu_params, in_names,
                       np.r_[u[0], u[1], u[2:7], u[7]], ["tau[1]", "tau[2]", "tau[3]"], tau_ref, n_py, repeats)
     rows["CasADi Python"] = _timeit(lambda: f(*args), n_py, repeats)
     gains = {k: sc.c[ctrl.index[k]] if k in ctrl.index else 0.0 for k in ("kp", "kd", "kf", "k_null", "k_rl",
@@ -259,7 +242,7 @@ def _plant_rows(fmus, calls, repeats, workdir):
     out_names = [f"theta[{k}]" for k in (1, 2, 3)] + [f"theta_dot[{k}]" for k in (1, 2, 3)]
     n_py = max(calls // 50, 100)
     # each call steps on from the last state: only the first call's result is compared
-    rows |= _fmu_rows(fmus["rnsfmu_plant"], workdir / "fmu_plant", params, ["tau[1]", "tau[2]", "tau[3]"], tau,
+    rows |= _fmu_rows(fmus["rnsfmu_plant"], params, ["tau[1]", "tau[2]", "tau[3]"], tau,
                       out_names, x_ref, n_py, repeats)
     rows["CasADi Python"] = _timeit(lambda: step(x, tau, q), n_py, repeats)
     np_arm = PlanarArm([1, 1, 1], [0.5] * 3, [10] * 3, [0.83] * 3, 1.0)
@@ -275,10 +258,17 @@ PANDA_ABA_TARGETS = {"Panda RNS-C law": 1.2, "Panda OS-C law": 0.8, "Panda plant
 OPT_LEVELS = ("-O1", "-O3")       # the Panda's C harness rows also compiled at these (full mode only)
 
 
+@functools.lru_cache(maxsize=None)
+def _panda_arm():
+    """The Panda as the Panda laws of ``controller.spatial.panda_law_functions`` build it (``plant.panda()``'s
+    description: panda_hand, its ready pose), through the public names of ``plant``."""
+    from .plant import ArmModel, panda
+    return ArmModel(panda())
+
+
 def _panda_state():
     """The Panda's plant state of the bench: in contact (2 mm into a horizontal plane under the EE), moving, the
     torque holding it against gravity: (arm, q, x = [q, qd], tau, contact point)."""
-    from .controller.spatial import _panda_arm
     arm = _panda_arm()
     p = arm.layout.values
     q = np.asarray(arm.desc.q0, float) + 0.05
@@ -505,18 +495,23 @@ STUDY_CHILD = "import sys; from rnsfmu.bench import study_child; study_child(*sy
 
 
 def study_child(engine: str, ssp_path: str) -> None:
-    """In a child process: run study1-rns once through ``engine``; print wall time and peak RSS as JSON."""
+    """In a child process: run the archive once through ``engine``; print as JSON the wall time of the run
+    (loading, instantiating, stepping: the runner's ``simulate``, imports excluded), of its stepping loop alone, of
+    the study's table made of its signals afterwards (``engines.to_table``: the family's derived columns; what
+    ``engines.run_ssp`` adds), the stepping loop that ran, and the peak RSS."""
     import resource
     from .families.planar.study import simulate
     from .scenarios import load_scenario
-    from .engines import run_ssp, run_ssp_libcosim
+    from .engines import to_table
+    from .ssp.cosim import simulate_libcosim
+    from .ssp.runner import RawResult, simulate as run_archive
     from fmpy.ssp.simulation import simulate_ssp
     runs = {
         "reference": lambda: simulate(load_scenario("study1-rns"), progress=False),
-        "fmpy-gs": lambda: run_ssp(ssp_path, algorithm="gauss-seidel"),
-        "fmpy-jacobi": lambda: run_ssp(ssp_path, algorithm="jacobi"),
+        "fmpy-gs": lambda: run_archive(ssp_path, algorithm="gauss-seidel"),
+        "fmpy-jacobi": lambda: run_archive(ssp_path, algorithm="jacobi"),
         "fmpy-simulate_ssp": lambda: simulate_ssp(ssp_path, stop_time=6.0, step_size=1e-3),
-        "libcosim": lambda: run_ssp_libcosim(ssp_path),
+        "libcosim": lambda: simulate_libcosim(ssp_path),
         "libcosim-no-observer": lambda: _libcosim_bare(ssp_path),
     }
     if engine not in runs:
@@ -524,9 +519,16 @@ def study_child(engine: str, ssp_path: str) -> None:
     t0 = time.perf_counter()           # imports excluded; loading, instantiating and stepping included
     result = runs[engine]()
     wall = time.perf_counter() - t0
-    raw = getattr(result, "raw", None)  # the SSP runners time their stepping loop alone
-    stepping = raw.wall_time if raw is not None and raw.wall_time > 0 else None
-    print(json.dumps({"wall": wall, "stepping": stepping,
+    table = None
+    if isinstance(result, RawResult):   # the SSP runners: the study's table of the signals, timed apart
+        t1 = time.perf_counter()
+        to_table(result)
+        table = time.perf_counter() - t1
+        raw = result
+    else:
+        raw = getattr(result, "raw", None)
+    stepping = raw.wall_time if raw is not None and raw.wall_time > 0 else None   # the stepping loop alone
+    print(json.dumps({"wall": wall, "stepping": stepping, "table": table, "loop": getattr(raw, "loop", None) or None,
                       "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
 
 
@@ -557,7 +559,7 @@ def _study_rows(ssp_path, repeats, engines):
         cmd = [sys.executable, "-c", STUDY_CHILD, engine, str(ssp_path)]
         if engine.startswith("libcosim") and shutil.which("taskset"):
             cmd = ["taskset", "-c", "0"] + cmd   # its thread pool dominates for FMUs this small
-        walls, stepping, rss, error = [], [], [], None
+        walls, stepping, tables, loops, rss, error = [], [], [], set(), [], None
         for _ in range(repeats):
             res = subprocess.run(cmd, capture_output=True, text=True)
             if res.returncode != 0:
@@ -567,9 +569,13 @@ def _study_rows(ssp_path, repeats, engines):
             walls.append(data["wall"])
             if data["stepping"]:
                 stepping.append(data["stepping"])
+            if data.get("table") is not None:
+                tables.append(data["table"])
+            if data.get("loop"):
+                loops.add(data["loop"])
             rss.append(data["maxrss_kb"])
-        rows[engine] = {"walls": walls, "stepping": stepping, "maxrss_kb": max(rss) if rss else None,
-                        "error": error}
+        rows[engine] = {"walls": walls, "stepping": stepping, "table": tables, "loop": ", ".join(sorted(loops)) or None,
+                        "maxrss_kb": max(rss) if rss else None, "error": error}
     return rows
 
 
@@ -632,7 +638,9 @@ def _study_lines(w, rows):
             line += f"{st:>12.3f}{steps / st:>9.0f}{secs / st:>7.1f}"
         else:
             line += f"{'':>12}{'':>9}{'':>7}"
-        w(line + f"{(r['maxrss_kb'] or 0) / 1024:>8.0f}\n")
+        line += f"{(r['maxrss_kb'] or 0) / 1024:>8.0f}"
+        line += f"{_stats(r['table'])[0]:>9.3f}" if r.get("table") else f"{'':>9}"
+        w(line + (f"  {r['loop']}" if r.get("loop") else "") + "\n")
 
 
 def print_table(result, out=sys.stdout):
@@ -670,19 +678,21 @@ def print_table(result, out=sys.stdout):
             w(f"{row:<22}{route:<18}{med:>10.3f}{spread:>8.0%}{med / base:>9.2f}{ratio}  {target}\n")
             row = ""
     w(f"\n{'study1-rns (6 s, 6000 steps)':<26}{'wall s':>8}{'spread':>8}{'steps/s':>9}{'x RT':>7}"
-      f"{'stepping s':>12}{'steps/s':>9}{'x RT':>7}{'RSS MB':>8}\n")
+      f"{'stepping s':>12}{'steps/s':>9}{'x RT':>7}{'RSS MB':>8}{'table s':>9}  loop\n")
     _study_lines(w, result.get("study", {}))
     if result.get("panda_study"):
         w(f"\n{'panda-rns (15 s, 15000 steps)':<26}{'wall s':>8}{'spread':>8}{'steps/s':>9}{'x RT':>7}"
-          f"{'stepping s':>12}{'steps/s':>9}{'x RT':>7}{'RSS MB':>8}\n")
+          f"{'stepping s':>12}{'steps/s':>9}{'x RT':>7}{'RSS MB':>8}{'table s':>9}  loop\n")
         _study_lines(w, result["panda_study"])
         gs = result["panda_study"].get("fmpy-gs", {})
         if gs.get("walls"):
             rt = gs["seconds"] / _stats(gs["walls"])[0]
             w(f"target: fmpy-gs >= {PANDA_STUDY_TARGET:g}x real time (whole run): "
               f"{'met' if rt >= PANDA_STUDY_TARGET else 'MISSED'} ({rt:.1f}x)\n")
-    w("wall: loading, instantiating and stepping, in a child process (imports excluded); stepping: the "
-      "master's stepping loop alone.\n")
+    w("wall: loading, instantiating and stepping (the runner's simulate), in a child process (imports excluded); "
+      "stepping: the master's stepping loop alone; table: the study's table made of the signals afterwards "
+      "(engines.to_table, the family's derived columns), timed apart; loop: the fmpy runner's stepping loop "
+      "(c or python).\n")
 
 
 BUILD_TARGETS = {"linux64": 60.0, "all": 180.0}   # s of wall time, the four FMUs of a 7-joint arm, idle 2 cores
@@ -807,16 +817,19 @@ def speed_markdown(result: dict, build: dict | None = None) -> str:
         if not rows:
             continue
         lines += ["", f"## Whole runs: {title}", "", "| engine | whole run (load, instantiate, step) | stepping loop "
-                  "| peak RSS |", "|---|---|---|---|"]
+                  "| the study's table after it | peak RSS |", "|---|---|---|---|---|"]
         for engine, r in rows.items():
             if r["error"] or not r["walls"]:
-                lines.append(f"| {engine} | failed: {r['error']} | | |")
+                lines.append(f"| {engine} | failed: {r['error']} | | | |")
                 continue
             steps, secs = r.get("steps", 6000), r.get("seconds", 6.0)
             wall = _stats(r["walls"])[0]
             st = f"{steps / _stats(r['stepping'])[0]:,.0f} steps/s ({secs / _stats(r['stepping'])[0]:.1f}x real " \
                  "time)" if r.get("stepping") else ""
-            lines.append(f"| {engine} | {wall:.2f} s ({secs / wall:.1f}x real time) | {st} | "
+            if st and r.get("loop"):
+                st += f", {r['loop']} loop"
+            table = f"{_stats(r['table'])[0]:.2f} s" if r.get("table") else ""
+            lines.append(f"| {engine} | {wall:.2f} s ({secs / wall:.1f}x real time) | {st} | {table} | "
                          f"{(r['maxrss_kb'] or 0) / 1024:.0f} MB |")
         if key == "panda_study" and rows.get("fmpy-gs", {}).get("walls"):
             rt = rows["fmpy-gs"]["seconds"] / _stats(rows["fmpy-gs"]["walls"])[0]

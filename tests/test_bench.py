@@ -65,7 +65,8 @@ def test_speed_page_from_the_json():
                        "pinocchio": "9.9"})
     result["machine"] |= {"load_at_start": 3.31, "date": "2026-12-22"}
     result["panda_study"] = {"fmpy-gs": {"walls": [0.5, 0.5, 0.5], "stepping": [0.25] * 3, "maxrss_kb": 2048,
-                                         "error": None, "steps": 15000, "seconds": 15.0}}
+                                         "error": None, "steps": 15000, "seconds": 15.0, "table": [0.75] * 3,
+                                         "loop": "c"}}
     build = {"arm": "panda", "platforms": ["linux64"], "jobs": 2, "load_at_start": 1.0, "wall": 50.0, "cpu": 90.0,
              "target": 60.0, "fmus": [{"fmu": "rnsfmu_panda_plant", "seconds": 20.0, "codegen": 5.0,
                                        "compile_wall": 15.0, "compile": {"linux64": 28.0}}]}
@@ -74,7 +75,7 @@ def test_speed_page_from_the_json():
     assert "| RNS-C law | 2 us | 1.00 | <= 1.2x: met | 3 us (1.50x) |" in page
     assert "| OS-C law | 1.8 us | 0.90 | <= 0.8x: missed |" in page
     assert "ABA 2 us, CRBA 0.5 us (0.25x ABA)" in page
-    assert "0.50 s (30.0x real time) | 60,000 steps/s (60.0x real time) | 2 MB |" in page
+    assert "0.50 s (30.0x real time) | 60,000 steps/s (60.0x real time), c loop | 0.75 s | 2 MB |" in page
     assert ">= 30x real time (whole run): met (30.0x)" in page
     assert "| rnsfmu_panda_plant | 20.0 | 5.0 | 15.0 | linux64 28.0 s |" in page
     missing = bench.speed_markdown(_crafted({"unavailable": "no C++ compiler"}))
