@@ -51,14 +51,20 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
+import textwrap
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from .controller.trajectory import build_trajectory
+from .families.planar import study as refsim
 from .families.planar.study import controller_function
 from .family import get as get_family
 from .scenarios import Scenario, load_scenario, plant_system, scenario_family
+from .scenarios import parse_assignment
 
 H_MAX = 1.0e-4                      # s, largest RK4 substep (refsim's and the plant FMU's default)
 STIFFNESS_RANGE = (1.0e3, 1.0e7)    # N/m
@@ -340,7 +346,6 @@ def mode_of(modes: list[Mode], label: str) -> Mode:
 
 def rest_state(scenario: Scenario, delay: bool | None = None, q=None) -> tuple[np.ndarray, np.ndarray]:
     """(z, r) at the rest state: theta0, theta_dot = 0, references at t = 0, zero held torque."""
-    from .controller.trajectory import build_trajectory
     st = loop_structure(scenario, delay)
     n = st.n
     r = np.array([float(v) for v in build_trajectory(scenario.n_waypoints)(0.0, np.asarray(scenario.w))])
@@ -594,7 +599,6 @@ class PathAnalysis:
 
 def nominal_path(scenario: Scenario, delay: bool | None = None):
     """(table, Z, R) of the reference simulation: the loop states z_k and references r_k at every sample."""
-    from .families.planar import study as refsim
     st = loop_structure(scenario, delay)
     table = refsim.simulate(scenario, delay=st.delay, progress=False)
     n = st.n
@@ -739,7 +743,6 @@ def analyze(scenario_name: str, out_dir=None, delay: bool | None = None, damping
     """Linear analysis of one scenario: modes at the start, the half cycle and the end of its path, the
     self-motion eigenvalues along it, the stability limits (both delay settings). Prints the table,
     writes ``SCENARIO_poles.png`` and ``SCENARIO_stability.png`` into ``out_dir`` and returns the numbers."""
-    from pathlib import Path
     sc = load_scenario(scenario_name, **overrides)
     path = linearize_path(sc, delay)
     T = sc.sampling_period
@@ -781,7 +784,6 @@ def _c(z) -> str:
 
 def format_analysis(res: dict, width: int = 100) -> str:
     """The analysis as text of at most ``width`` columns (long lists wrapped, indented)."""
-    import textwrap
     lines = [f"linear analysis of {res['scenario']} ({res['controller'].upper()}-C, T = {res['period'] * 1e3:g} ms, "
              f"{'one-sample delay' if res['delay'] else 'no delay'})", ""]
     lines.append(f"{'modes':10s} {'t [s]':>6s}  {'tangent lambda':>20s} {'wn':>7s} {'zeta':>6s}  "
@@ -933,8 +935,6 @@ def add_analyze_arguments(p):
 
 
 def cmd_analyze(args) -> int:
-    import sys
-    from .scenarios import parse_assignment
     overrides = dict(parse_assignment(a) for a in (args.assignments or []))
     refusal = "" if args.scenario.endswith(".ssp") else get_family(scenario_family(args.scenario)).analysis_refusal
     if refusal:                # the family's reason the analysis does not apply (Family.analysis_refusal)

@@ -25,11 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .engines import run_reference
+from .families.spatial.scenarios import resolve_spatial
+from .family import is_family
 from .fmu.export_c import export_spatial_c, law_prefix
 from .fmu.spatial_models import identifiers, spatial_controller_spec
-from .family import is_family
 from .plant.arms import arm_description
 from .scenarios import ScenarioError, load_scenario, scenario_names
+from .scenarios import merge, scenario_tables
 
 INPUT_COLUMNS = {"f_meas": "f_normal"}      # FMU input -> column of a run's table, where the names differ
 TAU_COLUMN = "tau_cmd[{k}]"                  # the torque the controller commanded at that row
@@ -47,9 +50,7 @@ def default_scenario(arm: str, kind: str, scenarios_file=None):
     name = f"{arm}-{kind}"
     if name in scenario_names("spatial", scenarios_file):
         return load_scenario(name, scenarios_file)
-    from .scenarios import _data, _merge
-    from .families.spatial.scenarios import resolve_spatial
-    raw = _merge(_data(scenarios_file).get("spatial_defaults", {}), {"arm": arm, "controller": kind,
+    raw = merge(scenario_tables(scenarios_file).get("spatial_defaults", {}), {"arm": arm, "controller": kind,
                                                                      "description": f"[spatial_defaults] for {arm}"})
     return resolve_spatial(name, raw, {})
 
@@ -71,7 +72,6 @@ def export_scenario(scenario, out_dir, record_time: float | None = None, progres
     """Write the C export of the controller of the spatial scenario ``scenario`` into ``out_dir``: its
     parameters as defaults, the inputs of its reference run over ``record_time`` seconds (default: the whole
     run) as the recorded inputs; ``say(text)`` is told before the run."""
-    from .engines import run_reference
     if not is_family(scenario, "spatial"):
         raise ScenarioError(f"scenario {scenario.name!r} is {scenario.family}: the spatial export needs a spatial "
                             f"scenario (`rnsfmu export-c rns|os DIR` exports the planar law)")
@@ -99,7 +99,6 @@ def export_scenario(scenario, out_dir, record_time: float | None = None, progres
 
 def load_scenario_like(scenario, **overrides):
     """``scenario`` again with some settings overridden (it must come from a name that resolves again)."""
-    from .families.spatial.scenarios import resolve_spatial
     raw = {k: v for k, v in scenario.settings.items()}
     raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in raw.items()}
     return resolve_spatial(scenario.name, raw, overrides)

@@ -33,26 +33,51 @@ scenario, bad --set, ...), printed as one line on stderr.
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
+import difflib
+import hashlib
+import json
+import os
 import re
+import shutil
+import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
+from . import analysis, bench, robot, sweep, sweep_report
+from .claw import export_scenario, select_scenario
+from .controller import Controller
+from .controller.kinds import KINDS
+from .crosscheck import crosscheck
+from .engines import build_dir, ensure_fmus, pack
 from .families.spatial import realism
+from .families.spatial.report import format_m0_table, m0_scenarios, plot_m0, spatial_scenario
 from .family import families, get as get_family
+from .fmu import builder
+from .fmu.export_c import export_c
+from .plant.arms import arm_description, urdf_arm
 from .plant.description import DescriptionError
+from .progress import BuildProgress, Progress, say
+from .report import Run
 # the engines, one run and its provenance (rnsfmu.runs: the reports and the robot loop use them too)
 from .runs import (ALWAYS_DELAYED, DEFAULT_ENGINE, ENGINES, FMU_ENGINES, UsageError, execute,  # noqa: F401
                    one_line, out_folder, package_version, provenance)
+from .scenarios import (ScenarioError, load_scenario, parse_assignment, plant_system, scenario_family,
+                        scenario_names, scenario_tables)
 # the names --set accepts (params, _suggest): each family's (Family.settable); Settable and _text are read by tests
 from .settable import PARAM_GROUPS, Settable, settable, text as _text  # noqa: F401
+from .ssp import SSPError, diagram, runner
 
 DEFAULT_OUT = "results"
 
 
 def _overrides(assignments) -> dict:
-    from .scenarios import parse_assignment
     out = {}
     for text in assignments or []:
         name, value = parse_assignment(text)
@@ -61,7 +86,6 @@ def _overrides(assignments) -> dict:
 
 
 def _load(name, assignments, delay=False):
-    from .scenarios import load_scenario
     ov = _overrides(assignments)
     if delay:
         ov["delay"] = True
@@ -93,8 +117,6 @@ def override_suffix(assignments) -> str:
     """The file-name suffix of a run with ``--set`` (in the order given): ``@kp=50@k_null=1``; ``__`` read as
     ``.``; every character but letters, digits and ``._,+-=`` becomes ``_``; a long one is cut and ends
     in a hash of the whole."""
-    import hashlib
-    import re
     parts = []
     for text in assignments or []:
         name, _, value = str(text).partition("=")
@@ -115,7 +137,6 @@ def _jsonable(value):
 def _refuse_overwrite(out: Path, name: str, overrides: dict) -> None:
     """Refuse to write over NAME.csv/.json of a run with other overrides (the sidecar NAME.meta.json says which;
     files without one count as a baseline, no overrides)."""
-    import json
     if not ((out / f"{name}.csv").exists() or (out / f"{name}.json").exists()):
         return
     recorded = {}
@@ -131,8 +152,6 @@ def _refuse_overwrite(out: Path, name: str, overrides: dict) -> None:
 
 
 def cmd_run(args) -> int:
-    import dataclasses
-    from .scenarios import load_scenario
     delay = args.delay or args.engine in ALWAYS_DELAYED
     out = Path(args.out if args.out is not None else DEFAULT_OUT)
     if args.scenario.endswith(".ssp"):
@@ -218,9 +237,6 @@ def cmd_report(args) -> int:
     """The planar report (the default), the spatial study (--spatial, panda-* in --scenarios), the m0 sweep."""
     if getattr(args, "realism", False):
         return realism.cmd_realism(args, UsageError)
-    from .report import Run
-    from .scenarios import scenario_family, scenario_names
-    from .families.spatial.report import format_m0_table, m0_scenarios, plot_m0, spatial_scenario
     names = list(args.scenarios or [])
     if args.spatial:
         names += [n for n in scenario_names("spatial") if n not in names]
@@ -249,7 +265,6 @@ def cmd_report(args) -> int:
         periods = args.sampling or [spatial_scenario(args.m0_scenario, ov).sampling_period]
         sweep = m0_scenarios(args.m0_sweep, periods, args.m0_scenario, ov)
 
-    from .progress import Progress
     total = sum(map(len, groups.values())) + len(sweep)
     bar = Progress(total, label="report", enabled=not args.no_progress, delay=0.0, unit="run")
     done = 0
@@ -289,7 +304,6 @@ def _add_list(p: argparse.ArgumentParser):
 
 def cmd_list(args) -> int:
     """The scenarios, planar then spatial, with their descriptions."""
-    from .scenarios import scenario_family, scenario_names, scenario_tables
     data = scenario_tables(args.scenarios_file)["scenarios"]
     names = scenario_names(scenarios_file=args.scenarios_file)
     width = max(map(len, names))
@@ -317,7 +331,6 @@ def _add_params(p: argparse.ArgumentParser):
 
 def cmd_params(args) -> int:
     """Every name --set accepts for a scenario: grouped, with default, unit and description."""
-    from .scenarios import load_scenario
     ov = _overrides(args.assignments)
     s = load_scenario(args.scenario, scenarios_file=args.scenarios_file, **ov)
     rows = settable(args.scenario, args.scenarios_file, ov)
@@ -362,7 +375,6 @@ def _add_build_dir(p):
 def _add_build_dir_to_build(p):
     """``rnsfmu build``'s ``--build-dir DIR``: the same folder as its ``--out`` (DIR/fmus, DIR/ssp), whose default
     becomes the build folder every command uses (``engines.build_dir()``: $RNSFMU_BUILD_DIR or the user cache)."""
-    from .engines import build_dir
     p.add_argument("--build-dir", dest="out", type=Path, metavar="DIR",
                    help="the same as --out; " + BUILD_DIR_HELP + f" (now: {build_dir()})")
     p.set_defaults(out=build_dir())
@@ -402,7 +414,6 @@ def _add_build(p: argparse.ArgumentParser):
 
 def _urdf_description(args):
     """The arm of ``--urdf FILE --root LINK --tip LINK [--q0 ...] [--name NAME]`` (``plant.arms.urdf_arm``)."""
-    from .plant.arms import arm_description, urdf_arm
     if not (args.root and args.tip):
         raise UsageError("--urdf needs --root LINK and --tip LINK")
     spec = {"urdf": str(args.urdf), "root": args.root, "tip": args.tip}
@@ -418,9 +429,6 @@ def _urdf_description(args):
 
 def cmd_build(args) -> int:
     """Build the FMUs (unchanged inputs are not rebuilt) and pack every scenario's .ssp with them."""
-    from .engines import pack
-    from .fmu import builder
-    from .scenarios import load_scenario, scenario_names
     t0 = time.perf_counter()
     fmi3 = getattr(args, "fmi", 2) == 3
     scalar = bool(getattr(args, "scalar", False))
@@ -439,7 +447,6 @@ def cmd_build(args) -> int:
     if not platforms:
         raise UsageError(f"none of the platforms {', '.join(asked)} can be built on this machine")
 
-    from .progress import BuildProgress
     # "building ID" (and the compile progress) only for an FMU that is rebuilt: the builder tells BuildProgress
     say = None
     paths = []
@@ -476,7 +483,7 @@ def cmd_build(args) -> int:
 
 
 def _add_export_c(p: argparse.ArgumentParser):
-    p.add_argument("controller", choices=["rns", "os"], help="the control law to export")
+    p.add_argument("controller", choices=list(KINDS), help="the control law to export")
     p.add_argument("dir", type=Path, help="output folder (created)")
     _add_arm(p, "the spatial law of a known arm (panda); without --arm/--urdf/--scenario: the planar law of the "
                 "paper's 3R arm", "the spatial law", "C")
@@ -499,11 +506,6 @@ def cmd_export_c(args) -> int:
     if args.root or args.tip or args.q0 or args.name or args.record_time is not None:
         raise UsageError("--root, --tip, --q0, --name go with --urdf, --record-time with a spatial export "
                          "(--arm, --urdf or --scenario)")
-    import dataclasses
-    import numpy as np
-    from .controller import Controller
-    from .fmu.export_c import export_c
-    from .scenarios import load_scenario, plant_system
     plant = plant_system()
     ctrl = Controller(plant.arm, args.controller, surface=plant.surface_model())
     sc = load_scenario(f"study1-{args.controller}")        # defaults: the study's parameters
@@ -528,7 +530,6 @@ def cmd_export_c(args) -> int:
 
 def _export_c_spatial(args) -> int:
     """``export-c --arm NAME | --urdf F --root L --tip L | --scenario NAME LAW DIR``: the spatial law's C export."""
-    from .claw import export_scenario, select_scenario
     arm = None
     if args.urdf is not None:
         arm = _urdf_description(args).name
@@ -559,12 +560,6 @@ def _add_diagram(p: argparse.ArgumentParser):
 
 def cmd_diagram(args) -> int:
     """The block diagram of a scenario's SSP system (or of an .ssp), drawn from its .ssd."""
-    import shutil
-    import tempfile
-    from .engines import build_dir, ensure_fmus, pack
-    from .progress import say
-    from .scenarios import load_scenario
-    from .ssp import diagram, runner
     tmp = Path(tempfile.mkdtemp(prefix="rnsfmu-diagram-"))
     try:
         if args.scenario.endswith(".ssp"):
@@ -599,10 +594,6 @@ def _add_crosscheck(p: argparse.ArgumentParser):
 
 def cmd_crosscheck(args) -> int:
     """Reference results of every FMU of a scenario in the FMI cross-check layout."""
-    from .crosscheck import crosscheck
-    from .engines import build_dir, ensure_fmus
-    from .progress import say
-    from .scenarios import load_scenario
     s = load_scenario(args.scenario, **_overrides(args.assignments))
     out_folder(args.out)
     fmu_dir = build_dir(args.build_dir) / "fmus"
@@ -633,10 +624,6 @@ BENCH_STAGES = {"_law_rows": 2, "_plant_rows": 1, "_pinocchio_rows": 1, "_panda_
 
 def cmd_bench(args) -> int:
     """Time the laws, the plant step and a whole study by every route, side by side in one run."""
-    from . import bench
-    from .engines import build_dir, ensure_fmus
-    from .progress import Progress, say
-    from .scenarios import load_scenario
     if args.build:
         import json
         from .fmu.builder import BuildError
@@ -678,47 +665,39 @@ def cmd_bench(args) -> int:
 
 
 def _add_sweep(p: argparse.ArgumentParser):
-    from .sweep import add_arguments
-    add_arguments(p)
+    sweep.add_arguments(p)
 
 
 def cmd_sweep(args) -> int:
     """Model-uncertainty sweep on Dask (rnsfmu.sweep)."""
-    from .sweep import cmd_sweep as run
-    return run(args)
+    return sweep.cmd_sweep(args)
 
 
 def _add_sweep_report(p: argparse.ArgumentParser):
-    from .sweep_report import add_arguments
-    add_arguments(p)
+    sweep_report.add_arguments(p)
 
 
 def cmd_sweep_report(args) -> int:
     """Degradation curves and the table of a sweep (rnsfmu.sweep_report)."""
-    from .sweep_report import cmd_sweep_report as run
-    return run(args)
+    return sweep_report.cmd_sweep_report(args)
 
 
 def _add_analyze(p: argparse.ArgumentParser):
-    from .analysis import add_analyze_arguments
-    add_analyze_arguments(p)
+    analysis.add_analyze_arguments(p)
 
 
 def cmd_analyze(args) -> int:
     """Linear analysis of the sampled closed loop (python-control): modes along the path, stability maps."""
-    from .analysis import cmd_analyze as run
-    return run(args)
+    return analysis.cmd_analyze(args)
 
 
 def _add_robot(p: argparse.ArgumentParser):
-    from .robot import add_arguments
-    add_arguments(p)
+    robot.add_arguments(p)
 
 
 def cmd_robot(args) -> int:
     """A spatial scenario in libfranka's 1 kHz torque loop: a robot (--host) or franka-sim (--sim)."""
-    from .robot import cmd
-    return cmd(args)
+    return robot.cmd(args)
 
 
 SUBCOMMANDS: dict[str, tuple[Callable, Callable, str]] = {
@@ -760,8 +739,6 @@ def _suggest(exc, args) -> str:
     """The one-line message of ``exc``; for a mistyped scenario or ``--set`` name (the resolver's "unknown scenario
     'X'; valid: <every name>") the closest names (difflib) and the command that lists them all instead of the
     list (thousands of characters)."""
-    import ast
-    import difflib
     text = one_line(exc)
     m = _UNKNOWN.match(text)
     if m is None:
@@ -791,12 +768,8 @@ def _terminate(signum, frame):
 
 
 def main(argv=None) -> int:
-    import os
-    import signal
     parser = build_parser()
     args = parser.parse_args(argv)
-    from .scenarios import ScenarioError
-    from .ssp import SSPError
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args.handler(args) or 0)

@@ -26,8 +26,12 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from fmpy import read_model_description, simulate_fmu
+from fmpy.util import write_csv
 
+from .engines import pack
 from .scenarios import ScenarioError
+from .ssp import simulate
 
 REL_TOL = 1e-6          # the cross-check's RelTol entry (fixed-step CS: the FMUs' own integrator is fixed-step)
 COMPARE_TOL = 1e-12     # how close an FMU's default must be to the scenario's value (relative)
@@ -91,10 +95,6 @@ def _readme(mid: str, md, scenario, inputs: list[str], outputs: list[str], h: fl
 def crosscheck(scenario, out_dir, fmu_dir, version: str, platform: str = "linux64",
                progress: bool = False) -> list[Path]:
     """Write the cross-check folders of every FMU of ``scenario`` (a resolved Scenario) into ``out_dir``."""
-    from fmpy import read_model_description, simulate_fmu
-    from fmpy.util import write_csv
-    from .engines import pack
-    from .ssp import simulate
     out_dir = Path(out_dir)
     # the system's archive goes to a fresh temporary folder of its own: never a folder of the user's (DIR/.work
     # may be theirs, or a link to elsewhere)

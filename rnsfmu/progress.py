@@ -14,6 +14,8 @@ under ``rnsfmu report``'s). ``say(text)`` prints one line on stderr without tear
 from __future__ import annotations
 
 import sys
+import threading
+import time
 
 
 def _is_terminal(stream) -> bool:
@@ -81,7 +83,6 @@ class BuildProgress:
     RATE = 60e3       # bytes of generated C one gcc process compiles per second (-O1/-O2, this project's code)
 
     def __init__(self, stream=None, enabled: bool = True, jobs: int = 1):
-        import threading
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = bool(enabled)
         self.tty = self.enabled and _is_terminal(self.stream)
@@ -105,7 +106,6 @@ class BuildProgress:
             say(text, self.stream)
 
     def _on_fmu(self, info):
-        import time
         self._t0 = time.perf_counter()
         self._line(f"building {info['fmu']} ({', '.join(info['platforms'])})")
 
@@ -128,7 +128,6 @@ class BuildProgress:
             self._line(f"  {info['fmu']}: compiling {info['file']} for {info['platform']} ({info['arch']})")
 
     def _on_compile_done(self, info):
-        import time
         self.done_bytes += info["bytes"]
         elapsed = time.perf_counter() - self._t0
         if self._bar is not None:

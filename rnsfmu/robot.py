@@ -29,19 +29,33 @@ the law's; ``f_normal`` the estimate used) and the same figures, plus the loop's
 """
 from __future__ import annotations
 
+import datetime
+import json
 import math
+import platform
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
 
+from . import claw, sim_robot
 from .controller.path import build_path
-from .metrics import Table
+from .engines import ResultsNotWritten, build_dir, result_paths, write_results
+from .families.spatial.scenarios import table_plant
+from .families.spatial.study import add_derived, compute_metrics, record_columns
 from .family import is_family
+from .fmu.builder import build_fmu
+from .fmu.spatial_models import identifiers, spatial_controller_spec
+from .metrics import Table
+from .plant.arms import arm_description
 from .runs import one_line
 from .scenarios import ScenarioError, load_scenario
+from .scenarios import arm_functions
 
 CYCLE = 1.0e-3          # s: the FCI's period (robot time per state)
 TORQUE_RATE = 900.0     # N m/s: the command's rate limit (libfranka's limit 1000 N m/s)
@@ -114,8 +128,6 @@ class FmuLaw:
     feedthrough) then ``step(t)`` (the FMU's doStep over one cycle: its integrators)."""
 
     def __init__(self, fmu: Path, values: dict[str, float], n: int, unpack_dir: Path):
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
         md = read_model_description(str(fmu))
         vr = {v.name: v.valueReference for v in md.modelVariables}
         missing = [k for k in input_names(n) + output_names(n) if k not in vr]
@@ -152,7 +164,6 @@ class CLawAdapter:
     interface of ``FmuLaw``; its state advances inside each evaluation (one per cycle)."""
 
     def __init__(self, s, values: dict[str, float], n: int, out_dir: Path, say=None):
-        from . import claw
         folder = Path(out_dir)
         try:
             claw.export_scenario(s, folder, record_time=min(0.05, s.stop_time), say=say)
@@ -161,8 +172,6 @@ class CLawAdapter:
             self.claw.set_params({k: v for k, v in values.items() if k in self.claw.param_names}, period=CYCLE)
         except (claw.CLawError, ScenarioError) as exc:
             raise RobotError(f"--law c: {exc}") from None
-        from .fmu.spatial_models import identifiers, spatial_controller_spec
-        from .plant.arms import arm_description
         spec = spatial_controller_spec(arm_description(s.arm), s.controller, identifiers(s.arm)[s.controller])
         names = [v.name for v in spec.outputs]          # the C law's outputs: the FMU's, in its order
         missing = [k for k in output_names(n) if k not in names]
@@ -185,9 +194,6 @@ class CLawAdapter:
 
 def controller_fmu(s, fmu_dir: Path, say=None) -> Path:
     """The scenario's controller FMU in ``fmu_dir``, built (linux64, this machine) when missing or stale."""
-    from .fmu.builder import build_fmu
-    from .fmu.spatial_models import identifiers, spatial_controller_spec
-    from .plant.arms import arm_description
     desc = arm_description(s.arm)
     mid = identifiers(s.arm)[s.controller]
     spec = spatial_controller_spec(desc, s.controller, mid)
@@ -271,7 +277,6 @@ def control_loop(ctrl, torques, law, path, guard, s, duration: float, normal) ->
     """Run the torque loop on ``ctrl`` (``readOnce()`` -> (state, duration), ``writeOnce(cmd)``) until robot time
     ``duration``; ``torques(list)`` makes a command (``pylibfranka.Torques``). Never raises for a stop: the
     error is in the result."""
-    from .families.spatial.study import record_columns
     n = len(s.theta0)
     cols = record_columns(n)
     ci = {c: i for i, c in enumerate(cols)}
@@ -362,7 +367,6 @@ def replay_law(law, rows: np.ndarray, n: int = 7) -> np.ndarray:
     """The torques ``law`` (``FmuLaw`` or ``CLawAdapter``, fresh) gives for the inputs recorded in the loop's
     ``rows`` (``LoopResult.rows`` or the run's CSV: q, dq, f_normal, the references; the base wrench 0), one
     ``outputs`` + ``step`` per row as in the loop, over the rows the law ran (not the damping stop's)."""
-    from .families.spatial.study import record_columns
     cols = record_columns(n)
     ci = {c: i for i, c in enumerate(cols)}
     rows = np.asarray(rows, dtype=float)
@@ -422,9 +426,6 @@ def ramp_to_start(ctrl, torques, q_goal, guard: Guard) -> float:
 
 def finish_table(rows: np.ndarray, s) -> Table:
     """The study's Table of the loop's rows: the TCP from the controller's model, qd_norm, cond_position."""
-    from .scenarios import arm_functions
-    from .families.spatial.scenarios import table_plant
-    from .families.spatial.study import add_derived, record_columns
     n = len(s.theta0)
     cols = record_columns(n)
     data = np.array(rows, dtype=float, copy=True)
@@ -485,7 +486,6 @@ def table_mjcf(s, out_path, contact: str = "spring") -> Path:
     """The simulated FR3 on the scenario's table (``sim_robot.derive_mjcf``), shared by ``--sim`` and
     examples/mujoco_fr3.py: ``contact`` "spring" (default) a table top on the plant's surface spring and damper,
     "rigid" a fixed table (MuJoCo's soft contact only)."""
-    from . import sim_robot
     if contact not in ("spring", "rigid"):
         raise RobotError(f"contact must be spring or rigid, got {contact!r}")
     k, d = table_surface(s) if contact == "spring" else (None, 0.0)
@@ -499,11 +499,6 @@ def run(scenario: str, host: str | None = None, sim: bool = False, duration: flo
     """One run of ``scenario`` on the robot at ``host`` or on franka-sim (``sim``); writes its files into
     ``out_dir`` and returns {"csv", "metrics", "error", "meta"}. ``RobotError`` before anything ran.
     ``on_server(server)`` is called once the simulated robot is up (the tests kill it there)."""
-    import json
-    import platform
-    import datetime
-    from .engines import build_dir, result_paths, write_results
-    from .families.spatial.study import compute_metrics
     if (host is None) == (not sim):
         raise RobotError("give --host ADDRESS (a robot) or --sim (franka-sim on 127.0.0.1), one of them")
     if law not in ("fmu", "c"):
@@ -522,7 +517,6 @@ def run(scenario: str, host: str | None = None, sim: bool = False, duration: flo
     out_dir = Path(out_dir if out_dir is not None else "results")
     result_paths(out_dir, name)
     fmu_dir = Path(fmu_dir) if fmu_dir is not None else build_dir() / "fmus"
-    from .plant.arms import arm_description
     desc = arm_description(s.arm)
     values = controller_values(s)
     work = out_dir / f".{name}"
@@ -645,8 +639,6 @@ def _overrides(items) -> dict:
 
 
 def cmd(args) -> int:
-    import sys
-    from .engines import ResultsNotWritten
     try:
         if args.install_sim:
             from . import sim_robot

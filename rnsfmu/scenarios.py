@@ -572,6 +572,3 @@ def parse_assignment(text: str) -> tuple[str, object]:
     except ValueError:
         return name, value
 
-
-# the earlier private names, still read by the tests and rnsfmu.claw
-_data, _merge, _apply_overrides = scenario_tables, merge, apply_overrides

@@ -21,7 +21,9 @@
 from __future__ import annotations
 
 import os
+import selectors
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -235,7 +237,6 @@ class SimServer:
 
 
 def _port_busy(host: str, port: int) -> bool:
-    import socket
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.settimeout(0.5)
         return s.connect_ex((host, port)) == 0
@@ -257,7 +258,6 @@ def start_server(mjcf: Path, q0, host: str = "127.0.0.1", python: Path | None = 
                                 stdout=subprocess.PIPE, stderr=log, text=True, env=env, start_new_session=True)
     server = SimServer(proc, host, Path(mjcf), log_path)
     deadline = time.monotonic() + timeout
-    import selectors
     sel = selectors.DefaultSelector()
     sel.register(proc.stdout, selectors.EVENT_READ)
     try:

@@ -45,16 +45,23 @@ workers (``Client.scatter``), so workers need no shared file system.
 """
 from __future__ import annotations
 
+import csv
 import fnmatch
 import functools
 import hashlib
+import io
 import json
+import logging
 import math
 import os
 import re
+import signal
+import socket
 import sys
+import tempfile
 import threading
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -408,7 +415,6 @@ def _local_ssp(key: str, data) -> str:
     """The archive on this machine: the client's path when it exists here, else a copy from ``data``."""
     if isinstance(data, str) and Path(data).is_file():
         return data
-    import tempfile
     path = Path(tempfile.gettempdir()) / f"rnsfmu-sweep-{os.getuid() if hasattr(os, 'getuid') else 0}" / f"{key}.ssp"
     if not path.is_file():
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -552,7 +558,6 @@ def _open_append(path: Path):
 def _replace(path: Path, data: bytes) -> None:
     """Write ``path`` atomically: a fresh temporary file beside it (O_EXCL: never an existing name or link),
     renamed over it (a link at ``path`` is replaced, not followed)."""
-    import tempfile
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         mask = os.umask(0o22)
@@ -724,8 +729,6 @@ _FIRST = ["run_id", "scenario", "law", "label", "level", "sample", "seed", "stat
 
 def write_csv(out_dir) -> Path:
     """DIR/runs.csv from DIR/runs.jsonl (atomically replaced): one row per run, the union of the columns."""
-    import csv
-    import io
     rows = read_rows(out_dir)
     cols = list(_FIRST)
     for r in rows:
@@ -816,7 +819,6 @@ def check_scheduler(address: str) -> tuple[str, int | None]:
 
 def _reach(address: str) -> None:
     """Fail fast when nothing listens at the scheduler's address (a plain TCP connect, SCHEDULER_TIMEOUT)."""
-    import socket
     host, port = check_scheduler(address)
     try:
         socket.create_connection((host, port), timeout=SCHEDULER_TIMEOUT).close()
@@ -830,7 +832,6 @@ def _reach(address: str) -> None:
 def _quiet_dask():
     """The client's Dask and tornado loggers at CRITICAL while the sweep runs: a worker or connection closing at the
     end (CommClosedError on a heartbeat) or after Ctrl-C is no error of the sweep's."""
-    import logging
     saved = {n: logging.getLogger(n).level for n in ("distributed", "tornado", "asyncio")}
     for n in saved:
         logging.getLogger(n).setLevel(logging.CRITICAL)
@@ -846,7 +847,6 @@ def _client(scheduler, workers, log: Path):
     ``log`` (DIR/workers.log; they keep it: whatever they print, e.g. a traceback of a process stopped by Ctrl-C
     while starting, goes there, not on the terminal), log at CRITICAL only, and then ignore SIGINT: Ctrl-C on the
     terminal reaches the whole process group, and only this client is to stop (it closes the cluster)."""
-    import logging
     from dask.distributed import Client, LocalCluster
     if scheduler:
         _reach(scheduler)
@@ -854,7 +854,6 @@ def _client(scheduler, workers, log: Path):
             return Client(scheduler, timeout=SCHEDULER_TIMEOUT), None
         except (OSError, ValueError, TimeoutError) as exc:
             raise SweepError(f"--scheduler {scheduler}: {one_line(exc)}") from None
-    import warnings
     import dask
     from distributed.deploy.spec import SpecCluster
     cluster = None
@@ -899,7 +898,6 @@ def _few_files() -> int | None:
 
 def _ignore_sigint():
     """Run in each worker process (its event loop is its main thread): Ctrl-C is for the client."""
-    import signal
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -994,7 +992,6 @@ def _lock(out_dir: Path):
 @contextmanager
 def _signals(handler):
     """SIGTERM -> ``handler`` (SIG_IGN: SIGINT too) while the block runs (main thread only), restored after."""
-    import signal
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -1012,7 +1009,6 @@ def _on_term(signum, frame):
 
 
 def _run(todo, out_dir, fid, summary, scheduler, workers, build, no_build, progress, limit) -> dict:
-    import signal
     writer = None
     client = cluster = None
     futures = []
@@ -1082,9 +1078,42 @@ def _run(todo, out_dir, fid, summary, scheduler, workers, build, no_build, progr
     summary["runs_per_second"] = summary["new"] / wall if wall > 0 else math.nan
     summary["mean_run_seconds"] = float(np.mean([a for a, _ in run_seconds])) if run_seconds else math.nan
     summary["mean_run_cpu_seconds"] = float(np.mean([b for _, b in run_seconds])) if run_seconds else math.nan
+    summary["total_run_cpu_seconds"] = float(sum(b for _, b in run_seconds))
     with _open_append(out_dir / SUMMARIES) as f:
         f.write(json.dumps({**summary, "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}) + "\n")
     return summary
+
+
+def scaling(scenario: str = "study1-rns", vary=("surface.stiffness",), samples: int = 16, workers=(1, 2),
+            build=None, no_build: bool = False) -> dict:
+    """How a sweep's throughput grows with its workers, measured so that a shared machine can show it.
+
+    The same sweep (``samples`` runs of ``scenario``, ``vary`` drawn by LHS, seed 0) is run once per entry of
+    ``workers`` into a fresh temporary folder (so nothing is resumed). Per worker count k: the wall throughput
+    (runs / wall s, the stepping of the runs only: the cluster is up and the FMUs built before the clock starts),
+    the CPU-based throughput k / (mean CPU s per run, the process time inside the worker), which is what k workers
+    give when each has a core to itself, and the CPU share sum(run CPU s) / (k x wall s): the fraction of k cores
+    the runs got (1 on an idle machine; on a loaded one the wall throughput shrinks by it, the CPU-based one does
+    not). Speedups are relative to the first entry. ``load``: the 1-minute load average at the start of each."""
+    rows = []
+    for k in workers:
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+        with tempfile.TemporaryDirectory(prefix="rnsfmu-scaling-") as tmp:
+            s = sweep([scenario], list(vary), Path(tmp) / "sweep", samples=samples, seed=0, workers=k, build=build,
+                      progress=False, no_build=no_build)
+        if s.get("interrupted"):
+            raise SweepError(f"the {k}-worker sweep was interrupted ({s['interrupted']})")
+        bad = {st: n for st, n in s["statuses"].items() if st != "ok"}
+        if bad:
+            raise SweepError(f"the {k}-worker sweep of {scenario} had failed runs: {bad}")
+        wall, cpu = s["wall_seconds"], s["total_run_cpu_seconds"]
+        rows.append({"workers": k, "runs": s["new"], "load": load, "wall_seconds": wall,
+                     "runs_per_second": s["new"] / wall, "mean_run_cpu_seconds": s["mean_run_cpu_seconds"],
+                     "cpu_runs_per_second": k / s["mean_run_cpu_seconds"], "cpu_share": cpu / (k * wall)})
+    for r in rows:
+        r["speedup"] = r["runs_per_second"] / rows[0]["runs_per_second"]
+        r["cpu_speedup"] = r["cpu_runs_per_second"] / rows[0]["cpu_runs_per_second"]
+    return {"scenario": scenario, "vary": list(vary), "samples": samples, "rows": rows}
 
 
 def bare_run_seconds(scenario: str, build=None, repeat: int = 3, no_build: bool = False) -> tuple[float, float]:

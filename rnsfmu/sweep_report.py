@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .controller.kinds import KINDS
 from .sweep import SweepError, read_rows
 
 # (column, heading, unit, scale) in the order shown; a figure no row has is left out
@@ -115,7 +116,7 @@ PAIRED = [("max_tangential_error", "tangential err"), ("max_position_error", "po
 
 def _pair_key(r) -> tuple:
     """Rows of the two laws at the same point: the scenario's name without its law ('study1-os' -> 'study1')."""
-    parts = [p for p in str(r["scenario"]).split("-") if p not in ("os", "rns")]
+    parts = [p for p in str(r["scenario"]).split("-") if p not in KINDS]
     return ("-".join(parts), r.get("label"), r.get("vary"), r.get("sample"), r.get("seed"))
 
 
@@ -124,7 +125,7 @@ def paired(rows) -> list[dict]:
     x) the median ratio OS/RNS of each figure and the share of points where OS-C's is the larger."""
     by = {}
     for r in rows:
-        if r.get("status") == "ok" and r.get("law") in ("os", "rns"):
+        if r.get("status") == "ok" and r.get("law") in KINDS:
             by.setdefault(_pair_key(r), {})[r["law"]] = r
     out = {}
     by_label: dict = {}
@@ -132,7 +133,7 @@ def paired(rows) -> list[dict]:
         by_label.setdefault(r.get("label") or "", []).append(r)
     axes = {label: _axis(lrows) for label, lrows in by_label.items()}
     for key, laws in by.items():
-        if set(laws) != {"os", "rns"}:
+        if set(laws) != set(KINDS):
             continue
         os_, rns = laws["os"], laws["rns"]
         label = key[1] or ""

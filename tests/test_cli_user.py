@@ -150,11 +150,11 @@ def _route(name, key, value):
     """What `--set key=value` does first: route the name into the scenario's tables (ScenarioError if unknown)."""
     from rnsfmu import scenarios
     from rnsfmu.families.spatial import scenarios as spatial_scenarios
-    data = scenarios._data()
+    data = scenarios.scenario_tables()
     if scenarios.scenario_family(name) == "spatial":
-        return spatial_scenarios._apply(scenarios._merge(data["spatial_defaults"], data["scenarios"][name]),
+        return spatial_scenarios.apply_overrides(scenarios.merge(data["spatial_defaults"], data["scenarios"][name]),
                                         {key: value})
-    return scenarios._apply_overrides(scenarios._merge(data["defaults"], data["scenarios"][name]), {key: value})
+    return scenarios.apply_overrides(scenarios.merge(data["defaults"], data["scenarios"][name]), {key: value})
 
 
 def _same(s, base):

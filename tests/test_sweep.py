@@ -319,3 +319,20 @@ def test_noise_sweep_through_the_sensor_fmu(tmp_path):
     assert np.array_equal(qd, np.zeros_like(qd))                            # noise.theta_dot_std = 0
     again = simulate(ssp, parameter_sets={"sensor": pset})
     assert np.array_equal(again.data, raw.data)
+
+
+def test_scaling_reports_wall_and_cpu_throughput():
+    """``sweep.scaling``: per worker count the wall and the CPU-based throughput, the CPU share and the load; the
+    CPU seconds are the runs' own (each run spends CPU, never more than its wall time times its one thread, plus
+    the scheduler's slack), the speedups are relative to the first entry, and the CPU-based throughput is k over
+    the mean CPU seconds of a run."""
+    from rnsfmu.sweep import scaling
+    out = scaling("study1-rns", ["surface.stiffness=log:2e4..1e5"], samples=2, workers=(1, 2))
+    rows = out["rows"]
+    assert [r["workers"] for r in rows] == [1, 2] and all(r["runs"] == 2 for r in rows)
+    assert rows[0]["speedup"] == 1.0 and rows[0]["cpu_speedup"] == 1.0
+    for r in rows:
+        assert r["mean_run_cpu_seconds"] > 0 and r["wall_seconds"] > 0
+        assert r["cpu_runs_per_second"] == pytest.approx(r["workers"] / r["mean_run_cpu_seconds"], rel=1e-12)
+        assert 0 < r["cpu_share"] <= 1.2            # the runs cannot get more than k cores' time
+        assert r["load"] >= 0

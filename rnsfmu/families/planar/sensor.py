@@ -10,8 +10,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .system import find_fmus, connections, fmu_identifiers, pack
+from ...fmu.builder import build_fmu
+from ...fmu.sensor_model import SENSOR_FMU, sensor_spec
 from ...scenarios import plant_system
+from .system import find_fmus, connections, fmu_identifiers, pack
 
 NOISE_NAMES = ("noise.theta_dot_std", "noise.f_std", "noise.seed")
 
@@ -29,14 +31,11 @@ def sensor_connections(n: int, axes=("x", "z")) -> list[tuple[str, str, str, str
 
 
 def build_sensor_fmu(fmu_dir, n: int = 3) -> Path:
-    from ...fmu.builder import build_fmu
-    from ...fmu.sensor_model import sensor_spec
     return build_fmu(sensor_spec(n), Path(fmu_dir))
 
 
 def build_noisy_ssp(scenario, fmu_dir, out_dir) -> Path:
     """``<out_dir>/<scenario name>.ssp`` of a resolved planar scenario with the sensor (its FMUs in ``fmu_dir``)."""
-    from ...fmu.sensor_model import SENSOR_FMU
     s = scenario
     if s.family != "planar":
         from ...scenarios import ScenarioError

@@ -19,8 +19,8 @@ from ...fmu.sensor_model import arm_sensor_parameters, arm_sensor_spec
 from ...fmu.spatial_models import arm_specs
 from ...plant.arms import arm_description, resolve_arm
 from ...settable import Settable, setting_rows, text
-from .scenarios import PATH_KEYS, SETTINGS, parameter_names, resolve_spatial, table_plant, task_controller
 from ...ssp import SSPError
+from .scenarios import PATH_KEYS, SETTINGS, parameter_names, resolve_spatial, table_plant, task_controller
 
 PATH_INFO = {"segments": ("", "the path's segments, a list of tables {kind, duration, a, b, angle_deg}: only in a "
                               "--scenarios-file, not by --set")}

@@ -40,6 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ...sampling import UnstableRun
+from ...scenarios import load_scenario
+from .scenarios import table_plant
+from .study import compute_metrics
+
 LAWS = (("OS-C", "panda-os"), ("OS-C + posture", "panda-os-posture"), ("RNS-C", "panda-rns"),
         ("RNS-C + (21)", "panda-rns21"), ("RNS-C + (23)", "panda-rns23"), ("OS-C deploy", "panda-os-deploy"),
         ("RNS-C deploy", "panda-rns-deploy"))
@@ -75,7 +80,6 @@ class RunSpec:
 def inertial_draws(draws: int, seed: int = 19, error: float = ERROR, arm: str = "panda") -> list[dict]:
     """``draws`` sets of model.NAME overrides: each link's mass, CoM x/y/z and inertia tensor (one factor) times
     an independent uniform factor in [1 - error, 1 + error]."""
-    from .scenarios import table_plant
     lay = table_plant(arm).arm.layout
     names, values = [p.name for p in lay.parameters], lay.values
     n = table_plant(arm).n
@@ -117,8 +121,6 @@ def run_specs(draws: int = 20, seed: int = 19, laws=LAWS, conditions=CONDITIONS,
 
 def run_figures(table, s) -> dict[str, float]:
     """The study's figures of one run (module docstring) from its Table and resolved scenario ``s``."""
-    from .scenarios import table_plant
-    from .study import compute_metrics
     plant = table_plant(s.arm)
     desc = plant.desc
     m = compute_metrics(table, s)
@@ -156,8 +158,6 @@ def done(fig: dict) -> bool:
 
 def run_one(spec: RunSpec, engine: str = "reference") -> dict:
     """One run: its figures (or its error) as a row."""
-    from ...sampling import UnstableRun
-    from ...scenarios import load_scenario
     ov = dict(spec.overrides)
     delay = bool(ov.pop("delay", False))
     row = {"law": spec.law, "scenario": spec.scenario, "condition": spec.condition, "draw": spec.draw,

@@ -60,7 +60,7 @@ def parameter_names(arm: str, kind: str) -> tuple[list[str], list[str], list[str
             [p.name for p in plant.arm.layout.parameters])
 
 
-def _apply(raw: dict, overrides: dict) -> dict:
+def apply_overrides(raw: dict, overrides: dict) -> dict:
     raw = copy.deepcopy(raw)
     for sub in ("controller_parameters", "path", "plant", "model"):
         raw.setdefault(sub, {})
@@ -140,7 +140,7 @@ def _check_pose(desc, arm_model, theta0, p, name):
 
 def resolve_spatial(name: str, raw: dict, overrides: dict) -> Scenario:
     """The spatial scenario ``name`` from its merged TOML entries ``raw`` and the ``overrides``."""
-    raw = _apply(raw, overrides)
+    raw = apply_overrides(raw, overrides)
     unknown = set(raw) - set(SETTINGS) - {"controller_parameters", "path", "plant", "model", "sensor"}
     if unknown:
         raise ScenarioError(f"scenario {name!r}: unknown entries {sorted(unknown)}; valid: {', '.join(SETTINGS)}, "

@@ -22,7 +22,10 @@ import casadi as ca
 import numpy as np
 
 from ...controller.path import build_path, segment_ends
+from ...controller.spatial_task import NZ
 from ...metrics import Table
+from ...metrics import at
+from ...sampling import sample_loop
 from .scenarios import table_plant, task_controller
 
 XYZ = "xyz"
@@ -41,7 +44,6 @@ def record_columns(n: int) -> list[str]:
 def sample_function(arm: str, kind: str, n_substeps: int, n_segments: int) -> ca.Function:
     """(x, tau_prev, tau_cmd_prev, use_previous, t, q, c, w, p, h) -> (row, x_next, tau, tau_cmd); row without
     t, qd_norm and cond_position (added afterwards from the whole run)."""
-    from ...controller.spatial_task import NZ
     plant = table_plant(arm)
     n = plant.n
     F = plant.functions()
@@ -106,7 +108,6 @@ def add_derived(table_cols: list[str], data: np.ndarray, arm: str, p_arm) -> Non
 def simulate(s, delay: bool | None = None, progress: bool = True, label: str | None = None) -> Table:
     """The reference run of the spatial scenario ``s`` (N + 1 rows; ``refsim.sample_loop``); ``UnstableRun`` when
     it diverges."""
-    from ...sampling import sample_loop
     delay = s.delay if delay is None else bool(delay)
     n = len(s.theta0)
     fn = sample_function(s.arm, s.controller, s.n_substeps, s.n_segments)
@@ -121,7 +122,6 @@ def simulate(s, delay: bool | None = None, progress: bool = True, label: str | N
         data_k[-2] = float(np.linalg.norm(data_k[i_qd]))
         data_k[-1] = 0.0                       # cond_position: from the whole run (finish)
 
-    from ...controller.spatial_task import NZ
     # the robot loop's r from the plant at theta0, the controller's integrators at 0
     r0 = table_plant(s.arm).functions()["loop_init"](ca.DM(np.asarray(s.x0)[:n]), q)
     x0 = ca.vertcat(ca.DM(np.asarray(s.x0)), r0, ca.DM.zeros(NZ))
@@ -143,7 +143,6 @@ def check_times(s) -> list[float]:
 
 def compute_metrics(table: Table, s) -> dict[str, float]:
     """The figures of the spatial study (SI units, plain floats); per check time k: ``..._k``."""
-    from ...metrics import at
     desc = table_plant(s.arm).desc
     t = table["t"]
     th, qd = table.group("theta"), table.group("theta_dot")
