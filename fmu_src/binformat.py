@@ -72,6 +72,15 @@ def inspect(path) -> Binary:
 _ELF_MACHINES = {62: "x86_64", 183: "arm64"}
 
 
+def writable_objects(obj) -> list[str]:
+    """Data objects of an object file (ELF, COFF or Mach-O) in writable sections (.data, .bss, COMMON;
+    Mach-O __DATA,__data/__bss/__common). Const tables of pointers (ELF .data.rel.ro, Mach-O
+    __DATA,__const) are read-only after relocation and allowed. ELF needs objdump (else nothing is
+    checked); COFF and Mach-O are parsed here. The builder's check of every object it compiles, and the C
+    export's (export_c.check_objects)."""
+    return [s for sl in inspect(obj).slices for s in sl.writable]
+
+
 def _run(cmd) -> str:
     r = subprocess.run([str(c) for c in cmd], capture_output=True, text=True)
     if r.returncode != 0:
@@ -274,4 +283,4 @@ def fat_macho(slices, out) -> Path:
     return out
 
 
-__all__ = ["inspect", "fat_macho", "Binary", "Slice", "FormatError"]
+__all__ = ["inspect", "writable_objects", "fat_macho", "Binary", "Slice", "FormatError"]

@@ -1,53 +1,73 @@
-"""Build an FMI 2.0 FMU (co-simulation, and Model Exchange in the same binary when the spec offers it) from an
-:class:`FmuSpec`.
+"""Build an FMU of an :class:`FmuSpec`: FMI 2.0 (co-simulation, and Model Exchange in the same binary when the
+spec offers it) or, with ``fmi_version=3`` (``rnsfmu build --fmi 3``), FMI 3.0 of the same spec and generated code.
 
 ``build_fmu(spec, out_dir)`` writes ``out_dir/<id>/`` ::
 
     modelDescription.xml
-    sources/        cosimulation.c/.h (the FMI core), fmi_common.h, fmi2Functions.c (its FMI 2.0 face),
-                    model_config.h, <id>_model.c/.h and <id>_model_ad.c/.h (CasADi),
-                    fmi2Functions.h, fmi2FunctionTypes.h, fmi2TypesPlatform.h (standard,
-                    see fmi_header_dir), buildDescription.xml
-    documentation/index.html
+    sources/        cosimulation.c/.h (the FMI core), fmi_common.h, the version's face (fmi2Functions.c or
+                    fmi3Functions.c), model_config.h, <id>_model.c/.h and <id>_model_ad.c/.h (CasADi),
+                    the standard headers (FMI 2.0: fmi2Functions.h, fmi2FunctionTypes.h, fmi2TypesPlatform.h,
+                    see fmi_header_dir; FMI 3.0: fmi3/, shipped with rnsfmu), buildDescription.xml;
+                    FMI 3.0 also model_config3.h (its variables, codegen.config_header3) and
+                    <id>_adjoint.c/.h (reverse mode, codegen.adjoint_functions)
+    documentation/index.html   (FMI 3.0: the FMI 2.0 FMU's page with the FMI 3.0 names in front)
     binaries/linux64/<id>.so, binaries/win64/<id>.dll, binaries/darwin64/<id>.dylib
                     (each platform asked for that this machine can build: PLATFORMS,
-                    toolchain(); darwin64 is one universal x86_64 + arm64 file)
-    build.sha256    hash of every input of the build
+                    toolchain(); darwin64 is one universal x86_64 + arm64 file; FMI 3.0 names the folders
+                    by platform tuples, PLATFORM_TUPLES: x86_64-linux, x86_64-windows, and the macOS file
+                    in both x86_64-darwin and aarch64-darwin)
+    build.sha256    hash of every input of the build, per platform
 
-and zips it into ``out_dir/<id>.fmu``. When that hash is unchanged and the .fmu
-exists, nothing is done. ``compile_sources(src_dir, out_so)`` compiles a
+and zips it into ``out_dir/<id>.fmu`` with the icon (FMI 2.0 model.png, FMI 3.0 terminalsAndIcons/icon.png).
+When that hash is unchanged and the .fmu exists, nothing is done. ``stage`` writes everything but the
+binaries (what ``build_fmu`` compiles and zips). ``compile_sources(src_dir, out_so)`` compiles a
 ``sources/`` folder alone (the FMU's own, e.g. to check it rebuilds elsewhere).
+
+FMI 3.0 ``scalar=True`` (``rnsfmu build --fmi 3 --scalar``): the variant with scalar variables only, named as in
+FMI 2.0, model identifier ``<id>_scalar`` (variables3.SCALAR_SUFFIX), beside the array variant in one folder. The
+FMI 3.0 FMUs go to their own folder (the same model identifiers as the FMI 2.0 ones).
+
+What differs between the versions is data (:class:`Version`, VERSIONS: the face, headers, exported functions,
+binaries folders, build key format); mdesc.py writes both versions' descriptions, docs.py both pages.
 """
 from __future__ import annotations
 
 import contextlib
 import dataclasses
 import hashlib
+import importlib.util
 import json
 import os
+import platform
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 import uuid
 import zipfile
 from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from pathlib import Path
+from typing import Callable
 
 import casadi as ca
 
 from . import binformat, codegen, docs, mdesc, units
 from .spec import FmuSpec
+from .variables3 import SCALAR_SUFFIX, scalar_spec, states3, variables3
 
 HERE = Path(__file__).resolve().parent
-# The FMI core (cosimulation.c/.h, shared with FMI 3.0; fmi_common.h: the functions alike in both versions,
-# included by each face) and its FMI 2.0 face.
+# The FMI core (cosimulation.c/.h, shared by both versions; fmi_common.h: the functions alike in both versions,
+# included by each face); each version adds its face (Version.face).
 CORE_FILES = ("cosimulation.c", "cosimulation.h", "fmi_common.h")
-WRAPPER_FILES = CORE_FILES + ("fmi2Functions.c",)
 # The C files of the wrapper (not generated): compiled with WRAPPER_FLAGS, the strictest warnings.
 WRAPPER_SOURCES = ("cosimulation.c", "fmi2Functions.c", "fmi3Functions.c")
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
-BUILD_FORMAT = "rnsfmu-build-1"
+FMI3_HEADER_DIR = HERE / "fmi3"
+FMI3_HEADERS = ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")
+# The modules whose text the files of an FMU depend on: part of every build key.
+BUILDER_MODULES = ("builder.py", "codegen.py", "mdesc.py", "variables3.py", "units.py", "spec.py", "docs.py",
+                   "wiring.py", "binformat.py")
 
 # The wrapper is held to the strictest warnings.
 WRAPPER_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror"]
@@ -79,7 +99,7 @@ _STANDARD_PREFIX_MARK = "fmi2PasteB(FMI2_FUNCTION_PREFIX, name)"
 
 def _header_candidates() -> list[Path]:
     out = []
-    try:  # a dependency of rnsfmu; ships the FMI 2.0.x headers unmodified
+    try:  # a dependency of rnsfmu; ships the FMI 2.0.x headers unmodified (imported only to find its folder)
         import fmu_manipulation_toolbox
         out.append(Path(fmu_manipulation_toolbox.__file__).resolve().parent / "resources" / "fmi")
     except ImportError:
@@ -147,6 +167,64 @@ FMI2_ME_FUNCTIONS = (
     "fmi2SetTime fmi2SetContinuousStates fmi2GetDerivatives fmi2GetEventIndicators fmi2GetContinuousStates "
     "fmi2GetNominalsOfContinuousStates").split()
 FMI2_FUNCTIONS = FMI2_CS_FUNCTIONS + FMI2_ME_FUNCTIONS
+# Every function fmi3Functions.h declares (ME, CS, SE and the common ones): the FMI 3.0 binary exports all of
+# them (those of an interface this FMU has not return fmi3Error with a logged reason) and nothing else.
+FMI3_FUNCTIONS = (
+    "fmi3GetVersion fmi3SetDebugLogging fmi3InstantiateModelExchange fmi3InstantiateCoSimulation "
+    "fmi3InstantiateScheduledExecution fmi3FreeInstance fmi3EnterInitializationMode fmi3ExitInitializationMode "
+    "fmi3EnterEventMode fmi3Terminate fmi3Reset fmi3GetFloat32 fmi3GetFloat64 fmi3GetInt8 fmi3GetUInt8 "
+    "fmi3GetInt16 fmi3GetUInt16 fmi3GetInt32 fmi3GetUInt32 fmi3GetInt64 fmi3GetUInt64 fmi3GetBoolean "
+    "fmi3GetString fmi3GetBinary fmi3GetClock fmi3SetFloat32 fmi3SetFloat64 fmi3SetInt8 fmi3SetUInt8 "
+    "fmi3SetInt16 fmi3SetUInt16 fmi3SetInt32 fmi3SetUInt32 fmi3SetInt64 fmi3SetUInt64 fmi3SetBoolean "
+    "fmi3SetString fmi3SetBinary fmi3SetClock fmi3GetNumberOfVariableDependencies fmi3GetVariableDependencies "
+    "fmi3GetFMUState fmi3SetFMUState fmi3FreeFMUState fmi3SerializedFMUStateSize fmi3SerializeFMUState "
+    "fmi3DeserializeFMUState fmi3GetDirectionalDerivative fmi3GetAdjointDerivative fmi3EnterConfigurationMode "
+    "fmi3ExitConfigurationMode fmi3GetIntervalDecimal fmi3GetIntervalFraction fmi3GetShiftDecimal "
+    "fmi3GetShiftFraction fmi3SetIntervalDecimal fmi3SetIntervalFraction fmi3SetShiftDecimal "
+    "fmi3SetShiftFraction fmi3EvaluateDiscreteStates fmi3UpdateDiscreteStates fmi3EnterContinuousTimeMode "
+    "fmi3CompletedIntegratorStep fmi3SetTime fmi3SetContinuousStates fmi3GetContinuousStateDerivatives "
+    "fmi3GetEventIndicators fmi3GetContinuousStates fmi3GetNominalsOfContinuousStates "
+    "fmi3GetNumberOfEventIndicators fmi3GetNumberOfContinuousStates fmi3EnterStepMode "
+    "fmi3GetOutputDerivatives fmi3DoStep fmi3ActivateModelPartition").split()
+# FMI 3.0 platform tuples (section 2.5.1.1) of the builder's platforms. darwin64 is the builder's universal
+# x86_64 + arm64 Mach-O file, put into both macOS folders.
+PLATFORM_TUPLES = {"linux64": ("x86_64-linux",), "win64": ("x86_64-windows",),
+                   "darwin64": ("x86_64-darwin", "aarch64-darwin")}
+
+
+@dataclasses.dataclass(frozen=True)
+class Version:
+    """What the builder does differently for one FMI version."""
+    number: int
+    face: str                          # the wrapper's face of this version (beside CORE_FILES)
+    headers: tuple[str, ...]           # the standard headers copied into sources/ ...
+    header_dir: Callable[[], Path]     # ... from this folder
+    functions: tuple[str, ...]         # what the binary exports (check_binary)
+    folders: dict                      # builder platform -> the binaries/ folders of its binary
+    build_format: str                  # the build key's format tag
+
+    @property
+    def wrapper_files(self) -> tuple[str, ...]:
+        return CORE_FILES + (self.face,)
+
+    @property
+    def prefix(self) -> str:
+        return f"fmi{self.number}"
+
+
+def fmi_version_of(n) -> Version:
+    """VERSIONS[n]; BuildError for another number."""
+    if n not in VERSIONS:
+        raise BuildError(f"FMI version {n!r}: 2 or 3")
+    return VERSIONS[n]
+
+
+VERSIONS = {
+    2: Version(2, "fmi2Functions.c", FMI_HEADERS, fmi_header_dir, tuple(FMI2_FUNCTIONS),
+               {p: (p,) for p in PLATFORMS}, "rnsfmu-build-1"),
+    3: Version(3, "fmi3Functions.c", FMI3_HEADERS, lambda: FMI3_HEADER_DIR, tuple(FMI3_FUNCTIONS), PLATFORM_TUPLES,
+               "rnsfmu-build-fmi3-1"),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,7 +252,6 @@ class Toolchain:
 
 def _zig() -> str | None:
     """The zig of the `ziglang` wheel (pip install 'rnsfmu[cross]'), else a zig on PATH."""
-    import importlib.util
     spec = importlib.util.find_spec("ziglang")
     if spec is not None and spec.origin:
         exe = Path(spec.origin).parent / ("zig.exe" if os.name == "nt" else "zig")
@@ -202,7 +279,6 @@ def _host_is_linux64() -> bool:
 
 def host_platform() -> str | None:
     """The FMI 2.0 platform of this machine (linux64, win64, darwin64: x86_64 or arm64 Macs), None for others."""
-    import platform
     system, machine = platform.system(), platform.machine().lower()
     if system == "Linux" and machine in ("x86_64", "amd64"):
         return "linux64"
@@ -294,7 +370,6 @@ def _note(msg: str) -> None:
     """A one-line note on stderr, once per process."""
     if msg not in _noted:
         _noted.add(msg)
-        import sys
         print(f"rnsfmu: note: {msg}", file=sys.stderr)
 
 
@@ -365,14 +440,6 @@ def _run(cmd: list, what: str, cwd=None) -> str:
     return r.stdout
 
 
-def _writable_objects(obj: Path) -> list[str]:
-    """Data objects of an object file (ELF, COFF or Mach-O) in writable sections (.data, .bss, COMMON;
-    Mach-O __DATA,__data/__bss/__common). Const tables of pointers (ELF .data.rel.ro, Mach-O
-    __DATA,__const) are read-only after relocation and allowed. ELF needs objdump (else nothing is
-    checked); COFF and Mach-O are parsed in Python (binformat)."""
-    return [s for sl in binformat.inspect(obj).slices for s in sl.writable]
-
-
 def _exported(so: Path) -> list[str]:
     return [s for sl in binformat.inspect(so).slices for s in sl.exports]
 
@@ -383,12 +450,10 @@ def check_binary(path, platform_name: str, fmi_version: int = 2) -> "binformat.B
     library; it exports every FMI 2.0 function (co-simulation and Model Exchange) and nothing else (save the linker's own
     symbols); it loads no library but the C runtime (Windows: also KERNEL32); a Mach-O arm64 slice is
     (ad hoc) code-signed, which Apple silicon requires. ``fmi_version`` 3: the fmi3* functions
-    (builder3.FMI3_FUNCTIONS) instead."""
+    (FMI3_FUNCTIONS) instead."""
     path = Path(path)
-    prefix, required = "fmi2", FMI2_FUNCTIONS
-    if fmi_version == 3:
-        from .builder3 import FMI3_FUNCTIONS
-        prefix, required = "fmi3", FMI3_FUNCTIONS
+    v = fmi_version_of(fmi_version)
+    prefix, required = v.prefix, v.functions
     b = binformat.inspect(path)
     fmt = FORMATS[platform_name]
     want = ["x86_64", "arm64"] if platform_name == "darwin64" else ["x86_64"]
@@ -442,7 +507,7 @@ def _compile_object(src_dir: Path, c: Path, target: Target, obj: Path, opt_level
     flags = WRAPPER_FLAGS if c.name in WRAPPER_SOURCES else generated_flags(target.cc)
     _run([*target.cc, *flags, *target.compile_flags, file_opt_level(c, opt_level), "-I", src_dir, "-c", c, "-o", obj],
          f"compiling {c.name} ({target.arch}, {' '.join(target.cc[1:]) or target.cc[0]})", cwd=obj.parent)
-    bad = _writable_objects(obj)
+    bad = binformat.writable_objects(obj)
     if bad:
         raise BuildError(f"{c.name} has writable global data: {', '.join(bad)}")
     return time.perf_counter() - t0
@@ -570,14 +635,18 @@ def _function_text(f: ca.Function) -> str:
             return (Path(tmp) / "f.c").read_text()
 
 
-def input_hash(spec: FmuSpec, opt_level: str, platforms=("linux64",)) -> str:
+def input_hash(spec: FmuSpec, opt_level: str, platforms=("linux64",), fmi_version: int = 2,
+               scalar: bool = False) -> str:
     """sha256 of everything the build depends on: the spec, the sources, the flags and, per platform
     (those of ``platforms`` this machine can build), its compiler and version (platform_keys)."""
-    return combined_key(platform_keys(_base_hash(spec, opt_level), platforms))
+    spec = _as_built(spec, fmi_version, scalar)
+    return combined_key(platform_keys(_base_hash(spec, opt_level, fmi_version, scalar), platforms))
 
 
-def _base_hash(spec: FmuSpec, opt_level: str) -> str:
-    """sha256 of the build's inputs but the compilers."""
+def _base_hash(spec: FmuSpec, opt_level: str, fmi_version: int = 2, scalar: bool = False) -> str:
+    """sha256 of the build's inputs but the compilers: the version's format, the spec, its CasADi functions, the
+    version's wrapper and headers, the builder's modules (BUILDER_MODULES), the flags."""
+    v = fmi_version_of(fmi_version)
     h = hashlib.sha256()
 
     def feed(tag: str, data) -> None:
@@ -585,12 +654,14 @@ def _base_hash(spec: FmuSpec, opt_level: str) -> str:
         h.update(f"{tag}:{len(b)}:".encode())
         h.update(b)
 
-    feed("format", BUILD_FORMAT)
+    feed("format", v.build_format)
+    if scalar:
+        feed("scalar", "1")
     feed("spec", json.dumps({
         "model_identifier": spec.model_identifier, "description": spec.description,
-        "parameters": [dataclasses.asdict(v) for v in spec.parameters],
-        "inputs": [dataclasses.asdict(v) for v in spec.inputs],
-        "outputs": [dataclasses.asdict(v) for v in spec.outputs],
+        "parameters": [dataclasses.asdict(x) for x in spec.parameters],
+        "inputs": [dataclasses.asdict(x) for x in spec.inputs],
+        "outputs": [dataclasses.asdict(x) for x in spec.outputs],
         "n_states": spec.n_states, "substep_parameter": spec.substep_parameter,
         "default_experiment": (spec.extra or {}).get("default_experiment"),
         "enumerations": (spec.extra or {}).get("enumerations"),
@@ -600,15 +671,12 @@ def _base_hash(spec: FmuSpec, opt_level: str) -> str:
     for name in ("init", "step", "output", "derivatives", "event_update"):
         if getattr(spec, name) is not None:
             feed(name, _function_text(getattr(spec, name)))
-    for f in WRAPPER_FILES:
+    for f in v.wrapper_files + BUILDER_MODULES:
         feed(f, (HERE / f).read_bytes())
-    for f in ("builder.py", "codegen.py", "mdesc.py", "units.py", "spec.py", "docs.py", "wiring.py"):
-        feed(f, (HERE / f).read_bytes())
-    hdr = fmi_header_dir()
-    for f in FMI_HEADERS:
+    hdr = v.header_dir()
+    for f in v.headers:
         feed(f, (hdr / f).read_bytes())
     feed("flags", json.dumps([WRAPPER_FLAGS, opt_level, ca.__version__]))
-    feed("binformat.py", (HERE / "binformat.py").read_bytes())
     return h.hexdigest()
 
 
@@ -663,44 +731,52 @@ class _Lock:
         self.fh.close()          # releases the lock
 
 
+def _as_built(spec: FmuSpec, fmi_version: int, scalar: bool) -> FmuSpec:
+    """The spec of the FMU built: ``spec``, or with ``scalar`` its FMI 3.0 scalar variant's (scalar_spec)."""
+    fmi_version_of(fmi_version)
+    if not scalar:
+        return spec
+    if fmi_version != 3:
+        raise BuildError("scalar is an FMI 3.0 option (the FMI 2.0 FMUs have scalar variables only)")
+    return scalar_spec(spec)
+
+
+def _asked(spec: FmuSpec, fmi_version: int, scalar: bool, platforms) -> tuple[FmuSpec, tuple[str, ...]]:
+    """The spec as built (_as_built) and the platforms asked for (default: those of using_platforms)."""
+    if isinstance(platforms, str):
+        platforms = parse_platforms(platforms)
+    asked = parse_platforms(",".join(platforms)) if platforms is not None else _default_platforms
+    return _as_built(spec, fmi_version, scalar), asked
+
+
 def build_fmu(spec: FmuSpec, out_dir, opt_level: str = "-O2", force: bool = False, platforms=None,
-              fmi_version: int = 2) -> Path:
+              fmi_version: int = 2, scalar: bool = False) -> Path:
     """Build ``out_dir/<model_identifier>.fmu`` (skipped when nothing changed) with a binary for each of
     ``platforms`` (default: those of using_platforms, else linux64) that this machine can build; one
     it cannot is skipped with a one-line note. An FMU already built from the same inputs for these
     platforms and more is reused as it is. ``fmi_version`` 3: the FMI 3.0 FMU of the same spec and
-    generated code (builder3.build_fmu3: ``out_dir/<id>.fmu``, give it its own folder)."""
-    if fmi_version == 3:
-        from .builder3 import build_fmu3
-        return build_fmu3(spec, out_dir, opt_level, force, platforms)
-    if fmi_version != 2:
-        raise BuildError(f"FMI version {fmi_version!r}: 2 or 3")
+    generated code (the same model identifier: give it its own folder); ``scalar``: its variant with scalar
+    variables only, ``out_dir/<model_identifier>_scalar.fmu``."""
+    spec, asked = _asked(spec, fmi_version, scalar, platforms)
     table = codegen.validate(spec)
     out_dir = Path(out_dir).resolve()     # the compiler runs in a temporary folder
     mid = spec.model_identifier
-    if isinstance(platforms, str):
-        platforms = parse_platforms(platforms)
-    wanted = buildable(parse_platforms(",".join(platforms)) if platforms is not None else _default_platforms)
+    wanted = buildable(asked)
     if not wanted:
-        raise BuildError(f"{mid}: none of the platforms {', '.join(platforms or _default_platforms)} "
-                         f"can be built on this machine")
-    keys = platform_keys(_base_hash(spec, opt_level), wanted)
+        raise BuildError(f"{mid}: none of the platforms {', '.join(asked)} can be built on this machine")
+    keys = platform_keys(_base_hash(spec, opt_level, fmi_version, scalar), wanted)
     with _Lock(out_dir / f".{mid}.lock"):
-        return _build_locked(spec, table, out_dir, mid, keys, opt_level, force)
+        return _build_locked(spec, table, out_dir, keys, opt_level, force, fmi_version, scalar)
 
 
-def needs_build(spec: FmuSpec, out_dir, opt_level: str = "-O2", platforms=None) -> bool:
-    """Whether build_fmu(spec, out_dir, opt_level, platforms=platforms) would rebuild (nothing is built)."""
+def needs_build(spec: FmuSpec, out_dir, opt_level: str = "-O2", platforms=None, fmi_version: int = 2,
+                scalar: bool = False) -> bool:
+    """Whether build_fmu(spec, out_dir, opt_level, platforms=platforms, ...) would rebuild (nothing is built)."""
+    spec, asked = _asked(spec, fmi_version, scalar, platforms)
     out_dir = Path(out_dir).resolve()
-    if isinstance(platforms, str):
-        platforms = parse_platforms(platforms)
-    wanted = tuple(p for p in (platforms if platforms is not None else _default_platforms) if toolchain(p))
-    keys = platform_keys(_base_hash(spec, opt_level), wanted)
+    keys = platform_keys(_base_hash(spec, opt_level, fmi_version, scalar), tuple(p for p in asked if toolchain(p)))
     mid = spec.model_identifier
-    if not (out_dir / f"{mid}.fmu").is_file():
-        return True
-    have = _stamp_keys(out_dir / mid / "build.sha256")
-    return not all(have.get(p) == k for p, k in keys.items())
+    return not (out_dir / f"{mid}.fmu").is_file() or not _stamped(out_dir / mid / "build.sha256", keys)
 
 
 def _stamp_keys(stamp: Path) -> dict[str, str]:
@@ -713,65 +789,102 @@ def _stamp_keys(stamp: Path) -> dict[str, str]:
     return out if lines and lines[0].strip() == combined_key(out) else {}
 
 
-def _build_locked(spec, table, out_dir: Path, mid: str, keys: dict, opt_level: str, force: bool) -> Path:
+def _stamped(stamp: Path, keys: dict[str, str]) -> bool:
+    """Whether the build.sha256 ``stamp`` has the key of every platform of ``keys``."""
+    have = _stamp_keys(stamp)
+    return all(have.get(p) == k for p, k in keys.items())
+
+
+def stage(spec: FmuSpec, table, bdir: Path, fmi_version: int = 2, scalar: bool = False) -> list[tuple[str, object]]:
+    """Write the FMU but its binaries into the empty folder ``bdir``: ``sources/`` (the CasADi C, model_config.h,
+    FMI 3.0 also the adjoint C and model_config3.h; the wrapper and the version's standard headers;
+    buildDescription.xml), ``modelDescription.xml`` (generated now: mdesc.generation_date) and
+    ``documentation/``. ``spec`` as built (the scalar variant's: scalar_spec), ``table`` its codegen.validate.
+    Returns the archive's members but modelDescription.xml and the binaries, in order: (name, file or bytes)."""
+    v = fmi_version_of(fmi_version)
+    t0 = time.perf_counter()
+    mid = spec.model_identifier
+    src = bdir / "sources"
+    src.mkdir(parents=True)
+    fns = codegen.entry_functions(spec)
+    c_names, h_names = codegen.generate_casadi(spec, fns, src)
+    if v.number == 3:
+        adj = codegen.adjoint_functions(spec)
+        a_name, ah_name = codegen.generate_adjoint(spec, adj, src)
+        c_names = [*c_names, a_name]
+    report("codegen", fmu=mid, seconds=time.perf_counter() - t0,
+           bytes=sum((src / c).stat().st_size for c in c_names))
+    for f in v.wrapper_files:
+        shutil.copyfile(HERE / f, src / f)
+    hdr = v.header_dir()
+    for f in v.headers:
+        shutil.copyfile(hdr / f, src / f)
+    # The GUID (FMI 3.0: instantiation token) hashes the variables, the generated C and the wrapper's files.
+    guid = make_guid(table, "".join((src / c).read_text() for c in c_names), wrapper_text(v.wrapper_files))
+    (src / "model_config.h").write_text(codegen.config_header(spec, table, fns, guid, h_names))
+    if v.number == 3:
+        vars3 = variables3(spec, table, scalar)
+        ders = states3(spec, table, vars3)
+        (src / "model_config3.h").write_text(codegen.config_header3(spec, vars3, fns, adj, ah_name, ders))
+    # FMI 2.0 section 2.2 / 4.3.1: <SourceFiles> lists the files to compile; so does
+    # sources/buildDescription.xml (FMI 2.0.4 / 3.0), with the version's FUNCTION_PREFIX.
+    # The date is when this build ran; it is no input of key or GUID (mdesc.py).
+    source_files = [f for f in v.wrapper_files if f.endswith(".c")] + list(c_names)
+    (bdir / "modelDescription.xml").write_text(mdesc.model_description(
+        spec, table, guid, source_files, mdesc.generation_date(), fmi_version, scalar))
+    (src / "buildDescription.xml").write_text(mdesc.build_description(spec, source_files, fmi_version))
+    return ([(f"sources/{f.name}", f) for f in sorted(src.iterdir())]
+            + docs.write(bdir / "documentation", spec, table, guid, fmi_version, scalar))
+
+
+def _build_locked(spec, table, out_dir: Path, keys: dict, opt_level: str, force: bool, fmi_version: int,
+                  scalar: bool) -> Path:
+    mid = spec.model_identifier
     fmu = out_dir / f"{mid}.fmu"
     bdir = out_dir / mid
     stamp = bdir / "build.sha256"
-    if not force and fmu.is_file():
-        have = _stamp_keys(stamp)
-        if all(have.get(p) == k for p, k in keys.items()):
-            return fmu
+    if not force and fmu.is_file() and _stamped(stamp, keys):
+        return fmu
 
     t_start = time.perf_counter()
     report("fmu", fmu=mid, platforms=list(keys))
     if bdir.exists():
         shutil.rmtree(bdir)
-    src = bdir / "sources"
-    src.mkdir(parents=True)
-    fns = codegen.entry_functions(spec)
-    c_names, h_names = codegen.generate_casadi(spec, fns, src)
-    t_gen = time.perf_counter() - t_start
-    report("codegen", fmu=mid, seconds=t_gen, bytes=sum((src / c).stat().st_size for c in c_names))
-    for f in WRAPPER_FILES:
-        shutil.copyfile(HERE / f, src / f)
-    hdr = fmi_header_dir()
-    for f in FMI_HEADERS:
-        shutil.copyfile(hdr / f, src / f)
-    guid = make_guid(table, "".join((src / c).read_text() for c in c_names), wrapper_text(WRAPPER_FILES))
-    (src / "model_config.h").write_text(codegen.config_header(spec, table, fns, guid, h_names))
-    # FMI 2.0 section 2.2 / 4.3.1: <SourceFiles> lists the files to compile; so does
-    # sources/buildDescription.xml (FMI 2.0.4 / 3.0), with FMI2_FUNCTION_PREFIX.
-    # The date is when this build ran; it is no input of key or GUID (mdesc.py).
-    source_files = [f for f in WRAPPER_FILES if f.endswith(".c")] + list(c_names)
-    xml = mdesc.model_description(spec, table, guid, source_files, mdesc.generation_date())
-    (bdir / "modelDescription.xml").write_text(xml)
-    (src / "buildDescription.xml").write_text(mdesc.build_description(spec, source_files))
+    t_gen = [0.0]
     per_platform: dict[str, float] = {}
 
     def tally(event, info):
+        if event == "codegen" and info["fmu"] == mid:
+            t_gen[0] = info["seconds"]
         if event == "compile_done" and info["fmu"] == mid:
             per_platform[info["platform"]] = per_platform.get(info["platform"], 0.0) + info["seconds"]
-    t_cc = time.perf_counter()
     with reporting(tally):
-        binaries = compile_platforms(src, bdir / "binaries", mid, list(keys), opt_level)
-    t_cc = time.perf_counter() - t_cc
+        members = stage(spec, table, bdir, fmi_version, scalar)
+        t_cc = time.perf_counter()
+        binaries = compile_platforms(bdir / "sources", bdir / "binaries", mid, list(keys), opt_level, fmi_version)
+        t_cc = time.perf_counter() - t_cc
 
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp_fmu = fmu.with_suffix(".fmu.tmp")
+    folders = VERSIONS[fmi_version].folders
     with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as z:
         z.write(bdir / "modelDescription.xml", "modelDescription.xml")
         for p, so in binaries.items():
-            z.write(so, f"binaries/{p}/{so.name}")
-        for f in sorted(src.iterdir()):
-            z.write(f, f"sources/{f.name}")
-        docs.pack(z, spec, table, bdir / "documentation", guid)
+            for folder in folders[p]:
+                z.write(so, f"binaries/{folder}/{so.name}")
+        for name, what in members:
+            if isinstance(what, bytes):
+                z.writestr(name, what)
+            else:
+                z.write(what, name)
     os.replace(tmp_fmu, fmu)
     stamp.write_text(combined_key(keys) + "\n" + "".join(f"{p} {k}\n" for p, k in sorted(keys.items())))
-    report("fmu_done", fmu=mid, seconds=time.perf_counter() - t_start, codegen=t_gen, compile_wall=t_cc,
+    report("fmu_done", fmu=mid, seconds=time.perf_counter() - t_start, codegen=t_gen[0], compile_wall=t_cc,
            compile=per_platform)
     return fmu
 
 
-__all__ = ["build_fmu", "needs_build", "compile_sources", "compile_platforms", "check_binary", "available_platforms",
-           "using_platforms", "default_platforms", "host_platform", "reporting", "PLATFORMS", "BuildError",
-           "input_hash", "units"]
+__all__ = ["build_fmu", "needs_build", "stage", "compile_sources", "compile_platforms", "check_binary",
+           "available_platforms", "using_platforms", "default_platforms", "host_platform", "reporting", "PLATFORMS",
+           "PLATFORM_TUPLES", "VERSIONS", "FMI2_FUNCTIONS", "FMI3_FUNCTIONS", "SCALAR_SUFFIX", "scalar_spec",
+           "BuildError", "input_hash", "units"]

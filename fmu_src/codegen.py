@@ -28,7 +28,9 @@ graph is generated once per file instead of being expanded into each derivative 
 went from 290 000 lines of C to 81 000, bit for bit the same values). The builder compiles the derivative file at
 :data:`AD_OPT_LEVEL`.
 
-``model_config.h`` is the per-FMU data of the generic wrapper (see cosimulation.h).
+``model_config.h`` is the per-FMU data of the generic wrapper (see cosimulation.h). The FMI 3.0 FMU adds, from the
+end of this module, ``<id>_adjoint.c`` (reverse mode: :func:`adjoint_functions`, :func:`generate_adjoint`) and
+``model_config3.h`` (:func:`config_header3`, over the FMI 3.0 variables of variables3.py).
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ import re
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 from .spec import FmuSpec, Variable
 
@@ -266,7 +269,6 @@ def _validate_me(spec: FmuSpec, table: list[Row]) -> None:
     if nxc == 0:
         return
     # the state outputs must equal x_c: checked at the start values with x_c moved off init(p)
-    import numpy as np
     p0 = np.array([float(v.start) for v in spec.parameters])
     u0 = np.array([float(v.start) for v in spec.inputs])
     x = np.array(spec.init(p0)).ravel()
@@ -385,6 +387,23 @@ def generated_names(model_identifier: str) -> list[tuple[str, str, tuple[str, ..
             for base, keys in (("_model", hot), (AD_SUFFIX, AD_ENTRY_POINTS))]
 
 
+# The wrapper promises no heap use and no mutable globals: generated code with any of these is refused.
+FORBIDDEN_C = ("malloc", "calloc", "realloc", "free(", "static casadi_real casadi_", "static casadi_int casadi_")
+
+
+def write_c(mid: str, c_name: str, prefix: str | None, functions, directory, what: str = "generated code") -> None:
+    """Generate ``directory/c_name`` (and its header) of ``functions`` with one CasADi CodeGenerator (the project's
+    options, internal symbols under ``prefix``, default ``<mid>_``); SpecError when the code uses FORBIDDEN_C."""
+    gen = ca.CodeGenerator(c_name, codegen_options(mid, prefix))
+    for f in functions:
+        gen.add(f)
+    gen.generate(str(directory) + "/")
+    c_text = (directory / c_name).read_text()
+    for bad in FORBIDDEN_C:
+        if bad in c_text.replace("static const", ""):
+            raise SpecError(f"{what} of {mid} uses {bad!r}: needs heap or global state")
+
+
 def generate_casadi(spec: FmuSpec, fns: dict[str, ca.Function], directory) -> tuple[list[str], list[str]]:
     """Write ``<id>_model.c``/``.h`` (init, step, output, deriv, update) and ``<id>_model_ad.c``/``.h`` (the
     directional derivatives) into directory, one CasADi CodeGenerator each (a file's internal symbols are static,
@@ -395,16 +414,7 @@ def generate_casadi(spec: FmuSpec, fns: dict[str, ca.Function], directory) -> tu
         present = [k for k in keys if k in fns]
         if not present:
             continue
-        gen = ca.CodeGenerator(c_name, codegen_options(mid, f"{mid}_ad_" if AD_SUFFIX in c_name else None))
-        for key in present:
-            gen.add(fns[key])
-        gen.generate(str(directory) + "/")
-        c_text = (directory / c_name).read_text()
-        # the wrapper promises no heap use and no mutable globals
-        for bad in ("malloc", "calloc", "realloc", "free(", "static casadi_real casadi_",
-                    "static casadi_int casadi_"):
-            if bad in c_text.replace("static const", ""):
-                raise SpecError(f"generated code of {mid} uses {bad!r}: needs heap or global state")
+        write_c(mid, c_name, f"{mid}_ad_" if AD_SUFFIX in c_name else None, [fns[k] for k in present], directory)
         c_names.append(c_name)
         h_names.append(h_name)
     return c_names, h_names
@@ -480,6 +490,16 @@ def _me_config(spec: FmuSpec, table: list[Row]) -> list[str]:
     return lines
 
 
+def _size_checks(tag: str, keys, fns: dict[str, ca.Function]) -> list[str]:
+    """C typedefs that fail to compile when an entry point's CasADi work size exceeds the ``<TAG>_SZ_*`` one."""
+    lines = []
+    for key in [k for k in keys if k in fns]:
+        n = fns[key].name()
+        for s in ("ARG", "RES", "IW", "W"):
+            lines.append(f"typedef char {tag}_check_{key}_{s.lower()}[({n}_SZ_{s} <= {tag.upper()}_SZ_{s}) ? 1 : -1];")
+    return lines
+
+
 def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], guid: str,
                   casadi_header) -> str:
     """The text of ``model_config.h``; ``casadi_header``: the header (or list of headers) generate_casadi wrote."""
@@ -524,10 +544,7 @@ def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], 
         f"#define CFG_SZ_IW {sz['iw']}",
         f"#define CFG_SZ_W {sz['w']}",
     ]
-    for key in [k for k in ENTRY_POINTS + ME_ENTRY_POINTS if k in fns]:  # cross-check with the CasADi header
-        n = fns[key].name()
-        for s in ("ARG", "RES", "IW", "W"):
-            lines.append(f"typedef char cfg_check_{key}_{s.lower()}[({n}_SZ_{s} <= CFG_SZ_{s}) ? 1 : -1];")
+    lines += _size_checks("cfg", ENTRY_POINTS + ME_ENTRY_POINTS, fns)   # cross-check with the CasADi header
     lines += _me_config(spec, table)
     lines += ["", "/* FNV-1a 32 of CFG_GUID: the per-FMU part of the instance tag (checked at start-up) */",
               f"#define CFG_GUID_HASH {guid_hash(guid):#010x}ul",
@@ -545,4 +562,114 @@ def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], 
                      f"{C_VARIABILITY[r.variability]}, {_c_double(start)}, {lo}, {hi}, "
                      f"{_c_string(r.var.name)}}}, \\")
     lines += ["}", "", "#endif /* RNSFMU_MODEL_CONFIG_H */", ""]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ FMI 3.0: adjoint code and model_config3.h
+#
+# fmi3GetAdjointDerivative (FMI 3.0 section 3.2.6): CasADi's reverse mode of the output function,
+# ``<id>_ader(x, u, p, t, ybar) -> (ubar, pbar)`` = (dy/du^T ybar, dy/dp^T ybar) at fixed x and ``<id>_ader0``
+# through x = init(p) (initialization mode), generated into ``<id>_adjoint.c`` with the project's codegen options
+# (own symbol prefix). With Model Exchange the adjoint of [dx_c/dt; y] w.r.t. (x, u, p) is ``<id>_me_ader`` /
+# ``<id>_me_ader0``. The directional derivatives are the FMI 2.0 FMU's ``<id>_dder``/``<id>_dder0``.
+
+TIME_VR = 0                 # the FMI 3.0 value reference of time (variables3)
+C_TYPES3 = {"Float64": "CFG3_FLOAT64", "Int32": "CFG3_INT32", "Boolean": "CFG3_BOOLEAN",
+            "Enumeration": "CFG3_ENUMERATION"}
+ADJOINT_POINTS = ("ader", "ader0")
+ME_ADJOINT_POINTS = ("me_ader", "me_ader0")
+
+
+def adjoint_functions(spec: FmuSpec) -> dict[str, ca.Function]:
+    """``<id>_ader(x, u, p, t, ybar) -> (ubar, pbar)`` and ``<id>_ader0`` (x = init(p)): reverse mode."""
+    mid = spec.model_identifier
+    nx, nu, np_, ny = spec.n_states, len(spec.inputs), len(spec.parameters), len(spec.outputs)
+    x, u, p, t = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", np_), ca.MX.sym("t")
+    yb = ca.MX.sym("ybar", ny)
+
+    def rev(y):  # J^T ybar w.r.t. u and p (CasADi reverse mode)
+        return [ca.densify(ca.jtimes(y, u, yb, True)), ca.densify(ca.jtimes(y, p, yb, True))]
+
+    names = ["x", "u", "p", "t", "ybar"]
+    y = spec.output(x, u, p, t)
+    y0 = spec.output(spec.init(p), u, p, t)
+    ader = ca.Function(f"{mid}_ader", [x, u, p, t, yb], rev(y), names, ["ubar", "pbar"])
+    ader0 = ca.Function(f"{mid}_ader0", [x, u, p, t, yb], rev(y0), names, ["ubar", "pbar"])
+    out = {"ader": ader, "ader0": ader0}
+    if spec.model_exchange:
+        # z = [dx_c/dt; y]: (x, u, p, t, zbar) -> (xbar, ubar, pbar) and, through x = init(p), -> (ubar, pbar)
+        zb = ca.MX.sym("zbar", spec.n_cstates + ny)
+
+        def z(xx):
+            xdot = spec.derivatives(xx, u, p, t) if spec.derivatives is not None else ca.MX(0, 1)
+            return ca.vertcat(xdot, spec.output(xx, u, p, t))
+
+        zz = z(x)
+        out["me_ader"] = ca.Function(f"{mid}_me_ader", [x, u, p, t, zb],
+                                     [ca.densify(ca.jtimes(zz, x, zb, True)), ca.densify(ca.jtimes(zz, u, zb, True)),
+                                      ca.densify(ca.jtimes(zz, p, zb, True))], names[:4] + ["zbar"],
+                                     ["xbar", "ubar", "pbar"])
+        z0 = z(spec.init(p))
+        out["me_ader0"] = ca.Function(f"{mid}_me_ader0", [x, u, p, t, zb],
+                                      [ca.densify(ca.jtimes(z0, u, zb, True)), ca.densify(ca.jtimes(z0, p, zb, True))],
+                                      names[:4] + ["zbar"], ["ubar", "pbar"])
+    if all(f.is_a("SXFunction") for f in (spec.init, spec.output)) and (
+            spec.derivatives is None or spec.derivatives.is_a("SXFunction")):
+        out = {k: f.expand() for k, f in out.items()}   # SX models: flat SX code, no nested calls
+    return out
+
+
+def generate_adjoint(spec: FmuSpec, fns: dict[str, ca.Function], directory) -> tuple[str, str]:
+    """Write ``<id>_adjoint.c``/``.h`` (own internal prefix, same options as the model code)."""
+    mid = spec.model_identifier
+    base = f"{mid}_adjoint"
+    write_c(mid, f"{base}.c", f"{mid}_adj_", [fns[k] for k in ADJOINT_POINTS + ME_ADJOINT_POINTS if k in fns],
+            directory, "generated adjoint code")
+    return f"{base}.c", f"{base}.h"
+
+
+def config_header3(spec: FmuSpec, vars3: list, fns: dict[str, ca.Function], adj: dict[str, ca.Function],
+                   adjoint_header: str, ders: list = ()) -> str:
+    """``model_config3.h``: the FMI 3.0 variables (variables3.variables3, with the der() ones of variables3.states3)
+    over model_config.h's rows, the adjoint entry points.
+
+    Its first comment names builder3, the module that wrote it before issue 22 merged it into builder.py: kept so
+    that the FMI 3.0 sources stay byte-identical (tests/test_fmu_writer_identity.py)."""
+    sz = work_sizes({**fns, **adj})
+    lines = [
+        f"/* model_config3.h: the FMI 3.0 variables of FMU {spec.model_identifier} over the rows of",
+        " * model_config.h (CFG_VARIABLES). Generated by rnsfmu.fmu.builder3; do not edit. Types: fmi3Functions.c. */",
+        "#ifndef RNSFMU_MODEL_CONFIG3_H",
+        "#define RNSFMU_MODEL_CONFIG3_H",
+        "",
+        f'#include "{adjoint_header}"',
+        "",
+        f"#define CFG3_N_VARS {len(vars3) + 1 + len(ders)}",
+        f"#define CFG3_TIME_VR {TIME_VR}u",
+        "/* reverse mode of the output function: (x, u, p, t, ybar) -> (ubar, pbar) */",
+        f"#define CFG3_FN_ADER {adj['ader'].name()}",
+        f"#define CFG3_FN_ADER0 {adj['ader0'].name()}",
+    ]
+    if "me_ader" in adj:
+        lines += ["/* Model Exchange: reverse mode of [dx_c/dt; y]: (x, u, p, t, zbar) -> (xbar, ubar, pbar); */",
+                  "/* through x = init(p): -> (ubar, pbar) */",
+                  f"#define CFG3_FN_ME_ADER {adj['me_ader'].name()}",
+                  f"#define CFG3_FN_ME_ADER0 {adj['me_ader0'].name()}"]
+    lines += [
+        "/* work sizes: the largest of every entry point of model_config.h and the adjoints */",
+        f"#define CFG3_SZ_ARG {sz['arg']}",
+        f"#define CFG3_SZ_RES {max(sz['res'], 3)}",
+        f"#define CFG3_SZ_IW {sz['iw']}",
+        f"#define CFG3_SZ_W {sz['w']}",
+    ]
+    lines += _size_checks("cfg3", ADJOINT_POINTS + ME_ADJOINT_POINTS, adj)
+    lines += ["", "/* {vr, first row of CFG_VARIABLES (-1: time, -2: a der() variable), number of elements, type,",
+              " *  first index in x_c (a continuous state) or in dx_c/dt (a der() variable), else -1; name} */",
+              "#define CFG3_VARIABLES { \\",
+              f'    {{{TIME_VR}u, -1, 1u, CFG3_FLOAT64, -1, "time"}}, \\']
+    for v in list(vars3) + list(ders):
+        first = -2 if v.der_of is not None else v.rows[0].vr
+        lines.append(f"    {{{v.vr}u, {first}, {len(v.rows)}u, {C_TYPES3[v.type]}, {v.xc}, "
+                     f"{_c_string(v.name)}}}, \\")
+    lines += ["}", "", "#endif /* RNSFMU_MODEL_CONFIG3_H */", ""]
     return "\n".join(lines)

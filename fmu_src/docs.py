@@ -9,21 +9,32 @@ FMU: every line comes from the spec, the variable table and the studies' connect
 lists (``wiring.py``, the lists the SSP systems pack, read when the FMU is one of their
 components; ``spec.extra["study"]`` overrides them).
 
-``pack(zipfile, spec, table, folder, guid)`` writes the page into ``folder`` and into
-the archive as ``documentation/index.html`` (the one call of ``build_fmu``), and ``model.png``
+``write(folder, spec, table, guid)`` writes the page into ``folder`` and gives the archive's members of the
+documentation (``build_fmu`` zips them): ``documentation/index.html`` and ``model.png``
 (FMI 2.0 section 2.3: the FMU's icon) when the spec has ``extra["icon"]`` (``icon_data``): a side
 view of the arm at its start pose, with what the FMU is (plant, RNS-C, OS-C, reference).
+With ``fmi_version=3`` the page is the FMI 2.0 FMU's with what differs in FMI 3.0 in front (its arrays, or that
+it is the scalar variant), and the icon is ``terminalsAndIcons/icon.png`` (FMI 3.0 section 2.5.1).
 """
 from __future__ import annotations
 
 import html
+import io
 import re
 from pathlib import Path
 
+import casadi as ca
+import numpy as np
+
+from ..plant import ArmModel
 from .codegen import Row, enumerations
-from .mdesc import DEFAULT_EXPERIMENT
+from .mdesc import default_experiment, number_text
 from .spec import FmuSpec
+from .variables3 import SCALAR_SUFFIX, variables3
 from .wiring import Connection, planar_connections, spatial_connections
+
+# The archive member of the icon, by FMI version.
+ICON_MEMBERS = {2: "model.png", 3: "terminalsAndIcons/icon.png"}
 
 CITATION = ("D. N. Nenchev, R. Okawa, H. Sone, \u201cTask-space dynamics and motion/force control of "
             "fixed-base manipulators under reaction null-space-based redundancy resolution\u201d, "
@@ -41,13 +52,7 @@ def _e(x) -> str:
 
 
 def _num(x, typ: str) -> str:
-    if x is None:
-        return ""
-    if typ == "Boolean":
-        return "true" if x else "false"
-    if typ in ("Integer", "Enumeration"):
-        return str(int(x))
-    return repr(float(x))
+    return "" if x is None else number_text(x, typ)
 
 
 def _study_candidates(n: int, axes: tuple[str, ...]) -> list[tuple[str, str, list[Connection]]]:
@@ -129,8 +134,35 @@ def _variable_table(rows: list[Row], enums, with_start: bool) -> str:
     return "\n".join(out)
 
 
-def index_html(spec: FmuSpec, table: list[Row], guid: str = "") -> str:
-    """The text of documentation/index.html."""
+def _fmi3_note(spec: FmuSpec, table: list[Row], scalar: bool) -> str:
+    """What differs in FMI 3.0, in front of the FMI 2.0 FMU's page: its arrays (variables3), or the scalar variant."""
+    mid = spec.model_identifier
+    e = _e
+    arrays = [v for v in variables3(spec, table, scalar) if v.array]
+    items = "".join(f"<li><code>{e(v.name)}</code> ({e(v.kind)}, {len(v.rows)} elements) = "
+                    f"<code>{e(v.rows[0].var.name)}</code> .. <code>{e(v.rows[-1].var.name)}</code></li>"
+                    for v in arrays)
+    return ("<div style=\"border:1px solid #88a;padding:0 1em;background:#f4f6ff\">"
+            "<h2>This is the FMI 3.0 version of the FMU</h2>"
+            "<p>The same model (the same CasADi code) as the FMI 2.0 FMU the page below describes, with an FMI 3.0 "
+            "co-simulation interface: value reference 0 is the independent variable <code>time</code>; Real variables "
+            "are Float64, Integer ones Int32, the option parameters Enumerations (fmi3SetInt64); "
+            "fmi3GetDirectionalDerivative and fmi3GetAdjointDerivative give the exact derivatives of the outputs. "
+            + ("The variables are scalars with the FMI 2.0 names of the tables below (this is the scalar "
+               "variant, <code>rnsfmu build --fmi 3 --scalar</code>; the array variant has the model identifier "
+               "without <code>" + SCALAR_SUFFIX + "</code>).</p>" if scalar else
+               "The tables below use the FMI 2.0 scalar names; in FMI 3.0 these are 1-D arrays:</p>"
+               f"<ul>{items or '<li>none</li>'}</ul>")
+            + "<p>Compile <code>sources/</code> with <code>-DFMI3_FUNCTION_PREFIX=" + e(mid) + "_</code> to link "
+            "several FMUs into one program.</p></div>")
+
+
+def index_html(spec: FmuSpec, table: list[Row], guid: str = "", fmi_version: int = 2, scalar: bool = False) -> str:
+    """The text of documentation/index.html; ``fmi_version`` 3: with the FMI 3.0 note in front (``scalar``: of the
+    scalar variant)."""
+    if fmi_version == 3:
+        page = index_html(spec, table, guid)
+        return page.replace("<body>\n", "<body>\n" + _fmi3_note(spec, table, scalar) + "\n", 1)
     mid = spec.model_identifier
     enums = enumerations(spec)
     by_kind = {k: [r for r in table if r.kind == k] for k in ("parameter", "input", "output")}
@@ -148,7 +180,7 @@ def index_html(spec: FmuSpec, table: list[Row], guid: str = "") -> str:
         "loggingOn says; logCalls traces every call when enabled.</p>",
     ]
     if spec.model_exchange:
-        exp = {**DEFAULT_EXPERIMENT, **{k: str(v) for k, v in (spec.extra or {}).get("default_experiment", {}).items()}}
+        exp = default_experiment(spec)
         text = "The same binary offers Model Exchange (the same outputs; no event indicators). "
         if spec.n_cstates:
             text += (f"Its {spec.n_cstates} continuous states are integrated by the importer's solver. The "
@@ -196,18 +228,19 @@ def index_html(spec: FmuSpec, table: list[Row], guid: str = "") -> str:
             + "\n".join(body) + "\n</body>\n</html>\n")
 
 
-def pack(z, spec: FmuSpec, table: list[Row], folder, guid: str = "") -> Path:
-    """Write ``folder/index.html`` and add it to the open ZipFile z as documentation/index.html; add model.png
-    when the spec has an icon."""
+def write(folder, spec: FmuSpec, table: list[Row], guid: str = "", fmi_version: int = 2,
+          scalar: bool = False) -> list[tuple[str, Path | bytes]]:
+    """Write ``folder/index.html``; the archive members of the documentation: (documentation/index.html, that
+    file) and, when the spec has an icon, (ICON_MEMBERS[fmi_version], its PNG bytes)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     page = folder / "index.html"
-    page.write_text(index_html(spec, table, guid), encoding="utf-8")
-    z.write(page, "documentation/index.html")
+    page.write_text(index_html(spec, table, guid, fmi_version, scalar), encoding="utf-8")
+    out: list[tuple[str, Path | bytes]] = [("documentation/index.html", page)]
     icon = (spec.extra or {}).get("icon")
     if icon:
-        z.writestr("model.png", icon_png(icon))
-    return page
+        out.append((ICON_MEMBERS[fmi_version], icon_png(icon)))
+    return out
 
 
 # ------------------------------------------------------------------ model.png
@@ -222,9 +255,6 @@ def icon_data(kind: str, desc=None) -> dict:
         raise ValueError(f"unknown icon kind {kind!r}; expected one of {sorted(ICON_TITLES)}")
     data = {"kind": kind, "name": getattr(desc, "name", "")}
     if desc is not None:
-        import casadi as ca
-        import numpy as np
-        from ..plant import ArmModel
         arm = ArmModel(desc)
         q = desc.q0 if desc.q0 is not None else np.zeros(desc.n)
         kin = arm.kinematics(ca.DM(q), arm.layout.values)
@@ -236,8 +266,7 @@ def icon_data(kind: str, desc=None) -> dict:
 
 def icon_png(icon: dict, pixels: int = 128) -> bytes:
     """The icon as PNG bytes (deterministic: no metadata, fixed size): the arm's side view and a label."""
-    import io
-    import matplotlib
+    import matplotlib            # (heavy to import: only when an icon is drawn)
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
     fig = Figure(figsize=(1.0, 1.0), dpi=pixels)
@@ -256,7 +285,6 @@ def icon_png(icon: dict, pixels: int = 128) -> bytes:
         ax.plot([x[0]], [z[0]], "s", color="#444", ms=6)
         ax.plot([x[-1]], [z[-1]], "o", color="#c0392b", ms=4)
     else:                               # a reference generator: a rest-to-rest profile
-        import numpy as np
         t = np.linspace(0.0, 1.0, 50)
         ax.set_xlim(-0.1, 1.1), ax.set_ylim(-0.35, 1.15)
         ax.plot(t, 10 * t ** 3 - 15 * t ** 4 + 6 * t ** 5, color="#2d5b9a", lw=3)
@@ -268,4 +296,4 @@ def icon_png(icon: dict, pixels: int = 128) -> bytes:
     return buf.getvalue()
 
 
-__all__ = ["index_html", "pack", "study_wiring", "icon_data", "icon_png", "CITATION", "DOI"]
+__all__ = ["index_html", "write", "study_wiring", "icon_data", "icon_png", "ICON_MEMBERS", "CITATION", "DOI"]

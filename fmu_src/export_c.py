@@ -28,6 +28,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .binformat import writable_objects
 from .codegen import codegen_options
 from .spec import FmuSpec
 
@@ -846,8 +847,7 @@ def check_objects(directory, objects=None) -> list[str]:
     """What breaks the export's promises in the law's object files of a built export folder (``make lib`` done;
     ``objects``: their names, default every .o but timing.o): an undefined symbol other than each other's, libm's
     and the few a compiler emits itself (so no malloc/free, no locks, no I/O), and writable global data (the
-    builder's check, :func:`rnsfmu.fmu.builder._writable_objects`). Empty when all is well."""
-    from .builder import _writable_objects
+    builder's check, :func:`rnsfmu.fmu.binformat.writable_objects`). Empty when all is well."""
     directory = Path(directory)
     objs = ([directory / o for o in objects] if objects is not None else
             sorted(p for p in directory.glob("*.o") if p.name != "timing.o"))
@@ -859,7 +859,7 @@ def check_objects(directory, objects=None) -> list[str]:
         bad = [s for s in _nm(obj, "-u") if s not in LIB_ALLOWED and s not in defined]
         if bad:
             problems.append(f"{obj.name} references {', '.join(bad)}")
-        writable = _writable_objects(obj)
+        writable = writable_objects(obj)
         if writable:
             problems.append(f"{obj.name} has writable global data: {', '.join(writable)}")
     return problems

@@ -23,8 +23,8 @@ import casadi as ca
 from ..controller.flex import FlexController
 from ..plant import paper_arm
 from ..plant.flexbase import FlexBasePlant
-from .models import (CONTROLLER_TUNABLE, _joint_vars, _param_vars, _plane_vars, algebraic_functions, build_specs,
-                     law_parameters, measured_inputs, planar_law_outputs, reference_vars, start_pose,
+from .models import (CONTROLLER_TUNABLE, algebraic_functions, build_specs, joint_vars, law_parameters,
+                     measured_inputs, param_vars, planar_law_outputs, plane_vars, reference_vars, start_pose,
                      state_parameters, trajectory_spec)
 from .codegen import SpecError
 from .spec import FmuSpec, Variable
@@ -63,19 +63,19 @@ def flex_plant_spec(plant: FlexBasePlant | None = None, model_identifier=PLANT_I
     n, nb, axes = plant.n, plant.nb, ["xyz"[a] for a in plant.desc.plane]
     f = plant.functions()
     q0 = start_pose(plant.desc)
-    params = _param_vars(plant.params) + state_parameters(n, q0)
-    inputs = _joint_vars("tau", n, "joint torque", "N.m")
-    outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
-               + _plane_vars("ee", axes, "EE position (world frame)", "m")
-               + _plane_vars("ee_v", axes, "EE velocity (world frame)", "m/s")
+    params = param_vars(plant.params) + state_parameters(n, q0)
+    inputs = joint_vars("tau", n, "joint torque", "N.m")
+    outputs = (joint_vars("theta", n, "joint angle", "rad") + joint_vars("theta_dot", n, "joint velocity", "rad/s")
+               + plane_vars("ee", axes, "EE position (world frame)", "m")
+               + plane_vars("ee_v", axes, "EE velocity (world frame)", "m/s")
                + [Variable("f_normal", 0.0, "N", "normal contact force (K delta + D delta_dot)")]
-               + _plane_vars("f_contact", axes, "contact force on the EE", "N")
-               + _plane_vars("base_force", axes, "force of the base on link 1 under the torque of the last step", "N")
+               + plane_vars("f_contact", axes, "contact force on the EE", "N")
+               + plane_vars("base_force", axes, "force of the base on link 1 under the torque of the last step", "N")
                + [Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm and the base"),
                   Variable("penetration", 0.0, "m", "penetration delta of the EE into the surface")]
-               + _plane_vars("base", axes, "base displacement from its springs' rest position", "m")
-               + _plane_vars("base_v", axes, "base velocity", "m/s")
-               + _plane_vars("spring_force", axes, "force of the springs and dampers on the base (F_B)", "N")
+               + plane_vars("base", axes, "base displacement from its springs' rest position", "m")
+               + plane_vars("base_v", axes, "base velocity", "m/s")
+               + plane_vars("spring_force", axes, "force of the springs and dampers on the base (F_B)", "N")
                + [Variable("base_energy", 0.0, "J", "1/2 m_b |V_B|^2 + 1/2 K_b |p_B|^2")])
     nq, nx = plant.nq, plant.nx
     x = ca.SX.sym("x", nx + n)          # [p_B; theta; V_B; theta_dot; tau held over the last step]
@@ -104,14 +104,14 @@ def flex_controller_spec(kind: str, plant: FlexBasePlant | None = None) -> FmuSp
     params = law_parameters(ctrl, FLEX_TUNABLE)
     q0 = start_pose(plant.desc)
     inputs = (measured_inputs(n, q0) + reference_vars()
-              + _plane_vars("base_force", axes, "measured force of the world on the base (F_B; base_model = 1) or "
+              + plane_vars("base_force", axes, "measured force of the world on the base (F_B; base_model = 1) or "
                             "of the base on link 1 (base_model = 0, fb_mode = 1)", "N")
-              + _plane_vars("base", axes, "measured base displacement", "m")
-              + _plane_vars("base_v", axes, "measured base velocity", "m/s"))
+              + plane_vars("base", axes, "measured base displacement", "m")
+              + plane_vars("base_v", axes, "measured base velocity", "m/s"))
     outputs = (planar_law_outputs(n)
                + [Variable("damping_active", 0.0, "1", "1 when a damped (singularity-robust) inverse acts"),
                   Variable("damping_factor", 0.0, "1", "1 - (s / damping.threshold)^2 of the most damped inverse")]
-               + _plane_vars("F_B", axes, "base force used by the law (zero for OS-C)", "N"))
+               + plane_vars("F_B", axes, "base force used by the law (zero for OS-C)", "N"))
     nc = len(ctrl.params)
     u, p, t = ca.SX.sym("u", len(inputs)), ca.SX.sym("p", len(params)), ca.SX.sym("t")
     i = 2 * n

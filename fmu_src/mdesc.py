@@ -1,4 +1,11 @@
-"""``modelDescription.xml`` (FMI 2.0, co-simulation) of one FMU.
+"""``modelDescription.xml`` and ``sources/buildDescription.xml`` of one FMU, FMI 2.0 or FMI 3.0
+(``fmi_version``; the builder's one writer of both).
+
+The two versions' documents share their frame (the root's attributes, the interfaces' capability flags, the units,
+the Enumeration types, log categories, default experiment, the dependencies of ``<ModelStructure>`` from the same
+CasADi sparsity) and differ in the elements: :class:`Face` holds what each version names differently (the
+per-version element tables, FACES); the variables are FMI 2.0 ``<ScalarVariable>`` rows of the table or FMI 3.0
+typed (array) variables of :mod:`variables3`.
 
 Choices dictated by FMI 2.0 (section numbers of the 2.0.x specification):
 
@@ -47,18 +54,28 @@ fmi3BuildDescription.xsd in the tests): one BuildConfiguration (no platform: eve
 platform's), its C99 SourceFileSet with the prefix macro, and the C math library as a
 ``<Library name="m" external="true"/>`` (math_library), so that a build generated from
 the XML links libm (tests/test_build_description.py builds every FMU so with CMake).
+
+FMI 3.0 (``fmi_version=3``; the variables of variables3.variables3, arrays or, with ``scalar``, scalars): value
+reference 0 is ``time``; Float64/Int32/Boolean/Enumeration elements with their attributes (``<Dimension>`` for an
+array; start values of an array's elements in one ``start``); an Enumeration's type is an ``<EnumerationType>``;
+``<ModelStructure>`` lists ``<Output>``, ``<ContinuousStateDerivative>`` and ``<InitialUnknown>`` with value
+references (an array depends on the union of its elements' dependencies); the interfaces also provide adjoint
+derivatives (codegen.adjoint_functions); no ``<SourceFiles>`` (buildDescription.xml lists them); co-simulation
+without event mode (``hasEventMode="false"``), no clocks, no event indicators.
 """
 from __future__ import annotations
 
 import datetime
 import os
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 
 import casadi as ca
 
-from .codegen import Row, derivative_rows, enumerations
+from .codegen import TIME_VR, Row, SpecError, derivative_rows, enumerations, state_rows
 from .spec import FmuSpec
 from .units import base_unit_attributes
+from .variables3 import states3, variables3, vr_of_rows
 
 LOG_CATEGORIES = {
     "logStatusError": "Errors: a call refused or a model failure, with the reason",
@@ -73,12 +90,20 @@ LOG_CATEGORIES = {
 DEFAULT_EXPERIMENT = {"startTime": "0", "stopTime": "6", "stepSize": "0.001"}
 
 
-def _num(x, typ: str) -> str:
-    if typ == "Integer":
+def number_text(x, typ: str) -> str:
+    """A value as the XML attribute (and the documentation) writes it; ``typ`` an FMI 2.0 or 3.0 type name."""
+    if typ in ("Integer", "Int32", "Enumeration"):
         return str(int(x))
     if typ == "Boolean":
         return "true" if x else "false"
     return repr(float(x))
+
+
+def default_experiment(spec: FmuSpec) -> dict[str, str]:
+    """``<DefaultExperiment>``'s attributes: DEFAULT_EXPERIMENT, with the spec's ``extra["default_experiment"]``."""
+    exp = dict(DEFAULT_EXPERIMENT)
+    exp.update({k: str(v) for k, v in (spec.extra or {}).get("default_experiment", {}).items()})
+    return exp
 
 
 def _deps(sp: ca.Sparsity, offset: int) -> dict[int, set[int]]:
@@ -112,7 +137,6 @@ def me_dependencies(spec: FmuSpec, table: list[Row]) -> tuple[dict, dict, dict, 
     """Model Exchange: (Outputs, Derivatives, InitialUnknowns of outputs, of derivatives) dependencies,
     each {index in y or x_c -> 1-based ScalarVariable indices}. Knowns: u and x_c (x_c[i] is the
     variable of spec.state_variables[i]); in initialization, u and p through x = init(p)."""
-    from .codegen import state_rows
     np_, nu, nx, nxc = len(spec.parameters), len(spec.inputs), spec.n_states, spec.n_cstates
     state_index = [r.vr + 1 for r in state_rows(spec, table)]
     x, u, p, t = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", np_), ca.MX.sym("t")
@@ -150,152 +174,263 @@ def generation_date(now: datetime.datetime | None = None) -> str:
     return now.astimezone(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
-def model_description(spec: FmuSpec, table: list[Row], guid: str, source_files: list[str],
-                      generation_date_and_time: str | None = None) -> str:
-    """The XML text. ``generation_date_and_time`` (xs:dateTime) is written when given."""
-    mid = spec.model_identifier
-    attrs = {
-        "fmiVersion": "2.0", "modelName": mid, "guid": guid,
-        "description": spec.description or mid, "generationTool": "rnsfmu",
-    }
-    if generation_date_and_time:
-        attrs["generationDateAndTime"] = generation_date_and_time
-    attrs["variableNamingConvention"] = "structured"
-    me = spec.model_exchange
-    if me:
-        attrs["numberOfEventIndicators"] = "0"
-    root = ET.Element("fmiModelDescription", attrs)
-    enums = enumerations(spec)
-    if me:
-        mex = ET.SubElement(root, "ModelExchange", {
-            "modelIdentifier": mid,
-            "needsExecutionTool": "false",
+# ------------------------------------------------------------------ what each version names differently
+
+# The capability flags of the interfaces (after modelIdentifier), FMI 2.0: the last five alike in both interfaces.
+_FMI2_COMMON = {
+    "canBeInstantiatedOnlyOncePerProcess": "false",
+    "canNotUseMemoryManagementFunctions": "false",
+    "canGetAndSetFMUstate": "true",
+    "canSerializeFMUstate": "true",
+    "providesDirectionalDerivative": "true",
+}
+_FMI2_ME = {"needsExecutionTool": "false",
             "completedIntegratorStepNotNeeded": "true",   # fmi2CompletedIntegratorStep does nothing
-            "canBeInstantiatedOnlyOncePerProcess": "false",
-            "canNotUseMemoryManagementFunctions": "false",
-            "canGetAndSetFMUstate": "true",
-            "canSerializeFMUstate": "true",
-            "providesDirectionalDerivative": "true",
-        })
-        files = ET.SubElement(mex, "SourceFiles")
-        for f in source_files:
-            ET.SubElement(files, "File", {"name": f})
-    cs = ET.SubElement(root, "CoSimulation", {
-        "modelIdentifier": mid,
-        "needsExecutionTool": "false",
-        "canHandleVariableCommunicationStepSize": "true",
-        "canInterpolateInputs": "false",        # fmi2SetRealInputDerivatives -> fmi2Error
-        "maxOutputDerivativeOrder": "0",        # fmi2GetRealOutputDerivatives -> fmi2Error
-        "canRunAsynchronuously": "false",       # (sic, FMI 2.0 spelling)
-        "canBeInstantiatedOnlyOncePerProcess": "false",
-        "canNotUseMemoryManagementFunctions": "false",
-        "canGetAndSetFMUstate": "true",
-        "canSerializeFMUstate": "true",
-        "providesDirectionalDerivative": "true",
-    })
-    files = ET.SubElement(cs, "SourceFiles")
-    for f in source_files:
-        ET.SubElement(files, "File", {"name": f})
+            **_FMI2_COMMON}
+_FMI2_CS = {"needsExecutionTool": "false",
+            "canHandleVariableCommunicationStepSize": "true",
+            "canInterpolateInputs": "false",        # fmi2SetRealInputDerivatives -> fmi2Error
+            "maxOutputDerivativeOrder": "0",        # fmi2GetRealOutputDerivatives -> fmi2Error
+            "canRunAsynchronuously": "false",       # (sic, FMI 2.0 spelling)
+            **_FMI2_COMMON}
+# FMI 3.0: the first seven alike.
+_FMI3_COMMON = {
+    "needsExecutionTool": "false",
+    "canBeInstantiatedOnlyOncePerProcess": "false",
+    "canGetAndSetFMUState": "true",
+    "canSerializeFMUState": "true",
+    "providesDirectionalDerivatives": "true",
+    "providesAdjointDerivatives": "true",
+    "providesPerElementDependencies": "false",
+}
+_FMI3_ME = {**_FMI3_COMMON,
+            "needsCompletedIntegratorStep": "false",  # fmi3CompletedIntegratorStep does nothing
+            "providesEvaluateDiscreteStates": "false"}
+_FMI3_CS = {**_FMI3_COMMON,
+            "maxOutputDerivativeOrder": "0",          # fmi3GetOutputDerivatives -> fmi3Error
+            "providesIntermediateUpdate": "false",
+            "mightReturnEarlyFromDoStep": "false",
+            "canReturnEarlyAfterIntermediateUpdate": "false",
+            "canHandleVariableCommunicationStepSize": "true",
+            "hasEventMode": "false",                  # eventModeUsed = true is refused at instantiation
+            "providesEvaluateDiscreteStates": "false"}
 
-    ders = derivative_rows(spec, table)
-    units = sorted({r.var.unit for r in table + ders if r.var.type == "Real" and r.var.unit})
-    for r in table:
-        if r.var.type != "Real" and r.var.unit not in ("", "1"):
-            raise ValueError(f"{r.var.name}: only Real variables have a unit in FMI 2.0 "
-                             f"(got {r.var.unit!r} on a {r.var.type})")
-    if units:
-        ud = ET.SubElement(root, "UnitDefinitions")
-        for unit in units:
-            ET.SubElement(ET.SubElement(ud, "Unit", {"name": unit}), "BaseUnit",
-                          base_unit_attributes(unit))
-    if enums:
-        td = ET.SubElement(root, "TypeDefinitions")
-        for type_name, items, description in sorted({(e.type_name, e.items, e.description)
-                                                      for e in enums.values()}):
-            st = ET.SubElement(td, "SimpleType", {"name": type_name, "description": description}
-                               if description else {"name": type_name})
-            en = ET.SubElement(st, "Enumeration")
-            for name, value, text in items:
-                ET.SubElement(en, "Item", {"name": name, "value": str(value), "description": text}
-                              if text else {"name": name, "value": str(value)})
-    lc = ET.SubElement(root, "LogCategories")
-    for name, text in LOG_CATEGORIES.items():
-        ET.SubElement(lc, "Category", {"name": name, "description": text})
-    exp = dict(DEFAULT_EXPERIMENT)
-    exp.update({k: str(v) for k, v in (spec.extra or {}).get("default_experiment", {}).items()})
-    ET.SubElement(root, "DefaultExperiment", exp)
 
-    mv = ET.SubElement(root, "ModelVariables")
+@dataclass(frozen=True)
+class Face:
+    """What one FMI version names differently in modelDescription.xml and buildDescription.xml."""
+    version: int
+    token: str                 # the root attribute of the GUID / instantiation token
+    interfaces: tuple          # (element, capability flags): ModelExchange (when the spec offers it), CoSimulation
+    source_files: bool         # the interfaces list <SourceFiles> (FMI 2.0; FMI 3.0: buildDescription.xml only)
+    enumeration_type: tuple    # the element path of an Enumeration's type in <TypeDefinitions>
+    structure: tuple           # (container or None, element) of the outputs, the derivatives, the initial unknowns
+    reference: str             # how a <ModelStructure> element names its variable
+    prefix_macro: str          # the preprocessor definition that makes several source FMUs link together
+    prefix_section: str        # the standard's section of that macro
+
+    @property
+    def name(self) -> str:
+        return f"FMI {self.version}.0"
+
+
+FACES = {
+    2: Face(2, "guid", (("ModelExchange", _FMI2_ME), ("CoSimulation", _FMI2_CS)), True,
+            ("SimpleType", "Enumeration"),
+            (("Outputs", "Unknown"), ("Derivatives", "Unknown"), ("InitialUnknowns", "Unknown")), "index",
+            "FMI2_FUNCTION_PREFIX", "2.1.1"),
+    3: Face(3, "instantiationToken", (("ModelExchange", _FMI3_ME), ("CoSimulation", _FMI3_CS)), False,
+            ("EnumerationType",),
+            ((None, "Output"), (None, "ContinuousStateDerivative"), (None, "InitialUnknown")), "valueReference",
+            "FMI3_FUNCTION_PREFIX", "2.2.1"),
+}
+
+
+def face(fmi_version: int) -> Face:
+    try:
+        return FACES[fmi_version]
+    except KeyError:
+        raise ValueError(f"FMI version {fmi_version!r}: 2 or 3") from None
+
+
+# ------------------------------------------------------------------ modelDescription.xml
+
+def _initial(kind: str) -> dict[str, str]:
+    """2.2.7 / FMI 3.0 2.4.7.5: parameters are exact, outputs calculated, inputs have no ``initial``."""
+    return {"parameter": {"initial": "exact"}, "output": {"initial": "calculated"}}.get(kind, {})
+
+
+def _range(var, typ: str, enum) -> dict[str, str]:
+    """min/max of a variable of type ``typ``: an Enumeration's first and last item; none on a Boolean."""
+    if enum is not None:
+        return {"min": str(enum.min), "max": str(enum.max)}
+    if typ == "Boolean":
+        return {}
+    out = {}
+    if var.min is not None:
+        out["min"] = number_text(var.min, typ)
+    if var.max is not None:
+        out["max"] = number_text(var.max, typ)
+    return out
+
+
+def _variables2(mv: ET.Element, spec: FmuSpec, table: list[Row], ders: list[Row], enums) -> tuple[list, list]:
+    """FMI 2.0 ``<ScalarVariable>`` rows of the table, then the der() ones; (outputs, derivatives) as
+    (index, rows) for ``<ModelStructure>``."""
     for r in table:
         v = r.var
-        attrs = {"name": v.name, "valueReference": str(r.vr), "description": v.description,
-                 "causality": r.kind, "variability": r.variability}
-        if r.kind == "parameter":
-            attrs["initial"] = "exact"
-        elif r.kind == "output":
-            attrs["initial"] = "calculated"
-        sv = ET.SubElement(mv, "ScalarVariable", attrs)
-        t_attrs = {}
+        sv = ET.SubElement(mv, "ScalarVariable", {"name": v.name, "valueReference": str(r.vr),
+                                                  "description": v.description, "causality": r.kind,
+                                                  "variability": r.variability, **_initial(r.kind)})
+        e = enums.get(v.name)
+        t_attrs = {"declaredType": e.type_name} if e else {}   # 2.2.3: declaredType first
         if r.kind != "output":
-            t_attrs["start"] = _num(v.start, v.type)
+            t_attrs["start"] = number_text(v.start, v.type)
         if v.type == "Real" and v.unit:
             t_attrs["unit"] = v.unit
-        element = v.type
-        if v.name in enums:  # 2.2.3: declaredType first, then the Integer-like attributes
-            e = enums[v.name]
-            element = "Enumeration"
-            t_attrs = {"declaredType": e.type_name, **t_attrs, "min": str(e.min), "max": str(e.max)}
-        elif v.type != "Boolean":
-            if v.min is not None:
-                t_attrs["min"] = _num(v.min, v.type)
-            if v.max is not None:
-                t_attrs["max"] = _num(v.max, v.type)
-        ET.SubElement(sv, element, t_attrs)
+        t_attrs.update(_range(v, v.type, e))
+        ET.SubElement(sv, "Enumeration" if e else v.type, t_attrs)
     states = {r.var.name: r.vr + 1 for r in table if r.var.name in spec.state_variables}
     for r, name in zip(ders, spec.state_variables):
         sv = ET.SubElement(mv, "ScalarVariable", {"name": r.var.name, "valueReference": str(r.vr),
                                                   "description": r.var.description, "causality": "local",
                                                   "variability": "continuous", "initial": "calculated"})
         ET.SubElement(sv, "Real", {"unit": r.var.unit, "derivative": str(states[name])})
+    return ([(r.vr + 1, [r]) for r in table if r.kind == "output"], [(r.vr + 1, [r]) for r in ders])
+
+
+def _variables3(mv: ET.Element, vars3: list, ders: list, enums) -> tuple[list, list]:
+    """FMI 3.0 ``time``, the variables of variables3.variables3, then the der() ones; (outputs, derivatives) as
+    (value reference, rows) for ``<ModelStructure>``."""
+    ET.SubElement(mv, "Float64", {"name": "time", "valueReference": str(TIME_VR),
+                                  "description": "simulation time", "causality": "independent",
+                                  "variability": "continuous", "unit": "s"})
+    for v in vars3:
+        r0 = v.rows[0]
+        e = enums.get(v.name) if v.type == "Enumeration" else None
+        a = {"name": v.name, "valueReference": str(v.vr), "description": v.description,
+             "causality": v.kind, "variability": r0.variability}
+        if e:
+            a["declaredType"] = e.type_name
+        a.update(_initial(v.kind))
+        if v.type == "Float64" and r0.var.unit:
+            a["unit"] = r0.var.unit
+        a.update(_range(r0.var, v.type, e))
+        if v.kind != "output":
+            a["start"] = " ".join(number_text(r.var.start, v.type) for r in v.rows)
+        el = ET.SubElement(mv, v.type, a)
+        if v.array:
+            ET.SubElement(el, "Dimension", {"start": str(len(v.rows))})
+    for d in ders:
+        a = {"name": d.name, "valueReference": str(d.vr), "description": d.description, "causality": "local",
+             "variability": "continuous", "derivative": str(d.der_of.vr)}
+        if d.rows[0].var.unit:
+            a["unit"] = d.rows[0].var.unit
+        el = ET.SubElement(mv, "Float64", a)
+        if d.array:
+            ET.SubElement(el, "Dimension", {"start": str(d.count)})
+    return [(v.vr, v.rows) for v in vars3 if v.kind == "output"], [(d.vr, d.rows) for d in ders]
+
+
+def _model_structure(root: ET.Element, f: Face, spec: FmuSpec, table: list[Row], outs: list, ders: list,
+                     to) -> None:
+    """``<ModelStructure>`` of ``outs`` and ``ders`` ((reference, rows) each); ``to``: a 1-based FMI 2.0 index
+    (what dependencies and me_dependencies give) -> the version's reference."""
+    if spec.model_exchange:
+        run, drun, init, dinit = me_dependencies(spec, table)
+    else:
+        (run, init), drun, dinit = dependencies(spec), {}, {}
+
+    def text(deps, rows) -> str:   # an FMI 3.0 array depends on the union of its elements' dependencies
+        return " ".join(map(str, sorted({to(i) for r in rows for i in deps.get(r.index, ())})))
 
     ms = ET.SubElement(root, "ModelStructure")
-    outs = [r for r in table if r.kind == "output"]
-    if me:
-        run, dr, init, dinit = me_dependencies(spec, table)
+    groups = ([(o, run) for o in outs], [(d, drun) for d in ders],
+              [(o, init) for o in outs] + [(d, dinit) for d in ders])
+    for (container, element), entries in zip(f.structure, groups):
+        if not entries:
+            continue
+        parent = ET.SubElement(ms, container) if container else ms
+        for (ref, rows), deps in entries:
+            ET.SubElement(parent, element, {f.reference: str(ref), "dependencies": text(deps, rows)})
 
-        def unknowns(parent, rows_, deps_):
-            el = ET.SubElement(ms, parent)
-            for r in rows_:
-                ET.SubElement(el, "Unknown", {"index": str(r.vr + 1),
-                                              "dependencies": " ".join(map(str, sorted(deps_.get(r.index, ()))))})
-        if outs:
-            unknowns("Outputs", outs, run)
-        if ders:
-            unknowns("Derivatives", ders, dr)
-        if outs or ders:
-            iu = ET.SubElement(ms, "InitialUnknowns")
-            for r, deps_ in [(r, init) for r in outs] + [(r, dinit) for r in ders]:
-                ET.SubElement(iu, "Unknown", {"index": str(r.vr + 1),
-                                              "dependencies": " ".join(map(str, sorted(deps_.get(r.index, ()))))})
-        ET.indent(root, space="  ")
-        return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
-    run, init = dependencies(spec)
-    if outs:
-        o = ET.SubElement(ms, "Outputs")
-        for r in outs:
-            ET.SubElement(o, "Unknown", {"index": str(r.vr + 1),
-                                         "dependencies": " ".join(map(str, sorted(run.get(r.index, ()))))})
-        iu = ET.SubElement(ms, "InitialUnknowns")
-        for r in outs:
-            ET.SubElement(iu, "Unknown", {"index": str(r.vr + 1),
-                                          "dependencies": " ".join(map(str, sorted(init.get(r.index, ()))))})
+
+def _xml(root: ET.Element) -> str:
     ET.indent(root, space="  ")
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
-# The preprocessor definition that makes several source FMUs link together.
-PREFIX_MACRO = "FMI2_FUNCTION_PREFIX"
+def model_description(spec: FmuSpec, table: list[Row], token: str, source_files=(),
+                      generation_date_and_time: str | None = None, fmi_version: int = 2,
+                      scalar: bool = False) -> str:
+    """The XML text of ``modelDescription.xml`` of FMI ``fmi_version`` (2 or 3). ``token``: the GUID (FMI 2.0) or
+    instantiation token (3.0); ``source_files``: FMI 2.0's ``<SourceFiles>``; ``generation_date_and_time``
+    (xs:dateTime) is written when given; ``scalar``: FMI 3.0 with scalar variables only (variables3)."""
+    f = face(fmi_version)
+    mid = spec.model_identifier
+    me = spec.model_exchange
+    attrs = {"fmiVersion": f"{fmi_version}.0", "modelName": mid, f.token: token,
+             "description": spec.description or mid, "generationTool": "rnsfmu"}
+    if generation_date_and_time:
+        attrs["generationDateAndTime"] = generation_date_and_time
+    attrs["variableNamingConvention"] = "structured"
+    if me and fmi_version == 2:
+        attrs["numberOfEventIndicators"] = "0"
+    root = ET.Element("fmiModelDescription", attrs)
+    for element, flags in f.interfaces:
+        if element == "ModelExchange" and not me:
+            continue
+        el = ET.SubElement(root, element, {"modelIdentifier": mid, **flags})
+        if f.source_files:      # FMI 2.0 section 2.2 / 4.3.1
+            files = ET.SubElement(el, "SourceFiles")
+            for name in source_files:
+                ET.SubElement(files, "File", {"name": name})
 
+    if fmi_version == 2:
+        ders = derivative_rows(spec, table)
+        der_rows, extra_units = ders, set()
+    else:
+        vars3 = variables3(spec, table, scalar)
+        ders = states3(spec, table, vars3)
+        der_rows, extra_units = [r for d in ders for r in d.rows], {"s"}   # "s": the unit of time
+    for r in table:
+        if r.var.type != "Real" and r.var.unit not in ("", "1"):
+            raise SpecError(f"{r.var.name}: only Real variables have a unit in {f.name} "
+                            f"(got {r.var.unit!r} on a {r.var.type})")
+    units = sorted({r.var.unit for r in table + der_rows if r.var.type == "Real" and r.var.unit} | extra_units)
+    if units:
+        ud = ET.SubElement(root, "UnitDefinitions")
+        for unit in units:
+            ET.SubElement(ET.SubElement(ud, "Unit", {"name": unit}), "BaseUnit", base_unit_attributes(unit))
+    enums = enumerations(spec)
+    if enums:
+        td = ET.SubElement(root, "TypeDefinitions")
+        for type_name, items, description in sorted({(e.type_name, e.items, e.description)
+                                                      for e in enums.values()}):
+            parent = td
+            for k, tag in enumerate(f.enumeration_type):   # FMI 2.0: SimpleType/Enumeration, 3.0: EnumerationType
+                parent = ET.SubElement(parent, tag, ({"name": type_name, "description": description}
+                                                     if description else {"name": type_name}) if k == 0 else {})
+            for name, value, text in items:
+                ET.SubElement(parent, "Item", {"name": name, "value": str(value), "description": text}
+                              if text else {"name": name, "value": str(value)})
+    lc = ET.SubElement(root, "LogCategories")
+    for name, text in LOG_CATEGORIES.items():
+        ET.SubElement(lc, "Category", {"name": name, "description": text})
+    ET.SubElement(root, "DefaultExperiment", default_experiment(spec))
+
+    mv = ET.SubElement(root, "ModelVariables")
+    if fmi_version == 2:
+        outs, der_refs = _variables2(mv, spec, table, ders, enums)
+        _model_structure(root, f, spec, table, outs, der_refs, lambda i: i)
+    else:
+        outs, der_refs = _variables3(mv, vars3, ders, enums)
+        to3 = vr_of_rows(vars3)
+        _model_structure(root, f, spec, table, outs, der_refs, lambda i: to3[i - 1])
+    return _xml(root)
+
+
+# ------------------------------------------------------------------ buildDescription.xml
 
 def math_library(build_configuration: ET.Element) -> ET.Element:
     """The ``<Library>`` of the C math library (FMI 3.0 section 2.5, FMU Distribution, directory sources;
@@ -311,23 +446,25 @@ def math_library(build_configuration: ET.Element) -> ET.Element:
                        "there is no m library to add)"})
 
 
-def build_description(spec: FmuSpec, source_files: list[str]) -> str:
-    """``sources/buildDescription.xml``: one BuildConfiguration, the C99 files and the prefix macro."""
+def build_description(spec: FmuSpec, source_files: list[str], fmi_version: int = 2) -> str:
+    """``sources/buildDescription.xml``: one BuildConfiguration, the C99 files and the prefix macro of FMI
+    ``fmi_version``."""
+    f = face(fmi_version)
     mid = spec.model_identifier
+    fmi = f"fmi{fmi_version}"
     root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
     bc = ET.SubElement(root, "BuildConfiguration", {
         "modelIdentifier": mid,
-        "description": ("The FMI 2.0 co-simulation and Model Exchange FMU" if spec.model_exchange else
-                        "The FMI 2.0 co-simulation FMU") + " from its C sources (no platform-specific code; "
+        "description": (f"The {f.name} co-simulation and Model Exchange FMU" if spec.model_exchange else
+                        f"The {f.name} co-simulation FMU") + " from its C sources (no platform-specific code; "
                        "links the C math library, see Library)"})
     fs = ET.SubElement(bc, "SourceFileSet", {"language": "C99"})
-    for f in source_files:
-        ET.SubElement(fs, "SourceFile", {"name": f})
+    for name in source_files:
+        ET.SubElement(fs, "SourceFile", {"name": name})
     ET.SubElement(fs, "PreprocessorDefinition", {
-        "name": PREFIX_MACRO, "value": f"{mid}_", "optional": "true",
+        "name": f.prefix_macro, "value": f"{mid}_", "optional": "true",
         "description": "define it when the FMU is compiled into a static library or an executable with other "
-                       f"FMUs (FMI 2.0 section 2.1.1): every fmi2 function becomes {mid}_fmi2...; leave it "
-                       "undefined for a shared library, which exports the plain fmi2 names"})
+                       f"FMUs ({f.name} section {f.prefix_section}): every {fmi} function becomes {mid}_{fmi}...; "
+                       f"leave it undefined for a shared library, which exports the plain {fmi} names"})
     math_library(bc)
-    ET.indent(root, space="  ")
-    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    return _xml(root)

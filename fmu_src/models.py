@@ -13,8 +13,10 @@ import casadi as ca
 import numpy as np
 
 from ..controller import Controller
+from ..controller.trajectory import build_trajectory, trajectory_parameters
 from ..plant import PlantSystem, paper_arm
 from ..plant.parameters import Parameter
+from .builder import SCALAR_SUFFIX, build_fmu
 from .docs import icon_data
 from .spec import FmuSpec, Variable
 
@@ -27,17 +29,17 @@ DESCRIPTIONS = {
 }
 
 
-def _param_vars(params: list[Parameter], tunable=()) -> list[Variable]:
+def param_vars(params: list[Parameter], tunable=()) -> list[Variable]:
     return [Variable(p.name, float(p.value), p.unit, p.description, p.type,
                      "tunable" if p.name in tunable else "fixed", p.min, p.max) for p in params]
 
 
-def _joint_vars(name, n, description, unit, start=0.0, variability="continuous"):
+def joint_vars(name, n, description, unit, start=0.0, variability="continuous"):
     return [Variable(f"{name}[{k}]", start, unit, f"{description}, joint {k}", "Real", variability)
             for k in range(1, n + 1)]
 
 
-def _plane_vars(name, axes, description, unit, start=0.0):
+def plane_vars(name, axes, description, unit, start=0.0):
     return [Variable(f"{name}_{a}", start, unit, f"{description}, world {a}") for a in axes]
 
 
@@ -48,7 +50,7 @@ def start_pose(desc) -> np.ndarray:
 
 def law_parameters(ctrl, tunable) -> list[Variable]:
     """A controller FMU's parameters: the law's (those named in ``tunable`` tunable), then its arm model's."""
-    return _param_vars(ctrl.params, tunable) + _param_vars(ctrl.arm.layout.parameters)
+    return param_vars(ctrl.params, tunable) + param_vars(ctrl.arm.layout.parameters)
 
 
 def measured_inputs(n: int, q0) -> list[Variable]:
@@ -56,7 +58,7 @@ def measured_inputs(n: int, q0) -> list[Variable]:
     straight-arm singularity), theta_dot[k] and f_meas."""
     return ([Variable(f"theta[{k}]", float(q0[k - 1]), "rad", f"measured joint angle, joint {k}")
              for k in range(1, n + 1)]
-            + _joint_vars("theta_dot", n, "measured joint velocity", "rad/s")
+            + joint_vars("theta_dot", n, "measured joint velocity", "rad/s")
             + [Variable("f_meas", 0.0, "N", "measured normal contact force")])
 
 
@@ -71,7 +73,7 @@ def reference_vars() -> list[Variable]:
 def planar_law_outputs(n: int) -> list[Variable]:
     """The planar laws' outputs tau[k], cond_mobility, cond_coupling, kinetic_energy, x, v, force_error (the
     damping and F_B outputs follow, described by each spec)."""
-    return (_joint_vars("tau", n, "joint torque command", "N.m")
+    return (joint_vars("tau", n, "joint torque command", "N.m")
             + [Variable("cond_mobility", 1.0, "1", "condition number of the mobility tensor J M^-1 J^T"),
                Variable("cond_coupling", 1.0, "1", "condition number of M_Al M_Al^T"),
                Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm (model)"),
@@ -132,13 +134,13 @@ def plant_spec(plant: PlantSystem | None = None, model_identifier="rnsfmu_plant"
     n, axes = plant.n, ["xyz"[a] for a in plant.desc.plane]
     f = plant.functions()
     q0 = start_pose(plant.desc)
-    params = _param_vars(plant.params) + state_parameters(n, q0)
-    inputs = _joint_vars("tau", n, "joint torque", "N.m")
-    outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
-               + _plane_vars("ee", axes, "EE position", "m") + _plane_vars("ee_v", axes, "EE velocity", "m/s")
+    params = param_vars(plant.params) + state_parameters(n, q0)
+    inputs = joint_vars("tau", n, "joint torque", "N.m")
+    outputs = (joint_vars("theta", n, "joint angle", "rad") + joint_vars("theta_dot", n, "joint velocity", "rad/s")
+               + plane_vars("ee", axes, "EE position", "m") + plane_vars("ee_v", axes, "EE velocity", "m/s")
                + [Variable("f_normal", 0.0, "N", "normal contact force (K delta + D delta_dot)")]
-               + _plane_vars("f_contact", axes, "contact force on the EE", "N")
-               + _plane_vars("base_force", axes, "force of the base on link 1 under the torque of the last step", "N")
+               + plane_vars("f_contact", axes, "contact force on the EE", "N")
+               + plane_vars("base_force", axes, "force of the base on link 1 under the torque of the last step", "N")
                + [Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm"),
                   Variable("penetration", 0.0, "m", "penetration delta of the EE into the surface")])
     nq = plant.nq
@@ -172,13 +174,13 @@ def controller_spec(kind: str, plant: PlantSystem | None = None, model_identifie
     params = law_parameters(ctrl, CONTROLLER_TUNABLE)
     q0 = start_pose(plant.desc)
     inputs = (measured_inputs(n, q0) + reference_vars()
-              + _plane_vars("base_force", axes, "measured force of the base on link 1 (for the delayed F_B)", "N"))
+              + plane_vars("base_force", axes, "measured force of the base on link 1 (for the delayed F_B)", "N"))
     outputs = (planar_law_outputs(n)
                + [Variable("damping_active", 0.0, "1", "1 when a damped (singularity-robust) inverse acts, "
                            "i.e. an inverted 2x2 matrix has eigenvalue ratio < damping.threshold; else 0"),
                   Variable("damping_factor", 0.0, "1", "1 - (s / damping.threshold)^2 of the most damped "
                            "inverse (s its eigenvalue ratio): 0 undamped .. 1 singular")]
-               + _plane_vars("F_B", axes, "base constraint force used by the law (zero for OS-C)", "N"))
+               + plane_vars("F_B", axes, "base constraint force used by the law (zero for OS-C)", "N"))
     nc = len(ctrl.params)
     u, p, t = ca.SX.sym("u", len(inputs)), ca.SX.sym("p", len(params)), ca.SX.sym("t")
     args = [u[:n], u[n:2 * n], u[2 * n], u[2 * n + 1], u[2 * n + 2], u[2 * n + 3], u[2 * n + 4], u[2 * n + 5:],
@@ -197,9 +199,8 @@ def controller_spec(kind: str, plant: PlantSystem | None = None, model_identifie
 
 def trajectory_spec(n_waypoints: int = 3, model_identifier="rnsfmu_trajectory") -> FmuSpec:
     """The reference generator: outputs x_des, v_des, a_des, f_des as functions of time."""
-    from ..controller.trajectory import build_trajectory, trajectory_parameters
     traj = build_trajectory(n_waypoints)
-    params = _param_vars(trajectory_parameters(n_waypoints))
+    params = param_vars(trajectory_parameters(n_waypoints))
     outputs = reference_vars()
     u, p, t = ca.SX.sym("u", 0), ca.SX.sym("p", len(params)), ca.SX.sym("t")
     init, step, output = algebraic_functions("traj", u, p, t, ca.vertcat(*traj(t, p)))
@@ -214,18 +215,19 @@ def all_specs() -> list[FmuSpec]:
     return [plant_spec(plant), controller_spec("rns", plant), controller_spec("os", plant), trajectory_spec()]
 
 
-def build_specs(specs: list[FmuSpec], out_dir, progress=None) -> dict[str, Path]:
-    """Build ``specs`` into ``out_dir`` (skipping those whose inputs did not change): model identifier -> .fmu;
-    ``progress(model_identifier)`` before each one."""
-    from .builder import build_fmu
+def build_specs(specs: list[FmuSpec], out_dir, progress=None, fmi_version: int = 2,
+                scalar: bool = False) -> dict[str, Path]:
+    """Build ``specs`` into ``out_dir`` (skipping those whose inputs did not change): model identifier of the spec
+    -> .fmu; ``progress(model identifier of the FMU)`` before each one. ``fmi_version``, ``scalar``: as
+    builder.build_fmu takes them (FMI 3.0: give it its own folder)."""
     out = {}
     for spec in specs:
         if progress:
-            progress(spec.model_identifier)
-        out[spec.model_identifier] = build_fmu(spec, out_dir)
+            progress(spec.model_identifier + (SCALAR_SUFFIX if scalar else ""))
+        out[spec.model_identifier] = build_fmu(spec, out_dir, fmi_version=fmi_version, scalar=scalar)
     return out
 
 
-def build_all(out_dir, progress=None) -> dict[str, Path]:
-    """Build every FMU into ``out_dir`` (skipping those whose inputs did not change)."""
-    return build_specs(all_specs(), out_dir, progress)
+def build_all(out_dir, progress=None, fmi_version: int = 2, scalar: bool = False) -> dict[str, Path]:
+    """Build every FMU into ``out_dir`` (skipping those whose inputs did not change); FMI 3.0 as build_specs."""
+    return build_specs(all_specs(), out_dir, progress, fmi_version, scalar)

@@ -22,7 +22,7 @@ from ..controller.path import N_SEGMENTS, OUTPUTS as PATH_OUTPUTS, build_path, p
 from ..controller.spatial_task import INTEGRAL_NAMES, NZ, SpatialTaskController
 from ..plant.description import ArmDescription
 from ..plant.table import TablePlant
-from .models import (_joint_vars, _param_vars, algebraic_functions, build_specs, law_parameters, measured_inputs,
+from .models import (algebraic_functions, build_specs, joint_vars, law_parameters, measured_inputs, param_vars,
                      start_pose, state_parameters)
 from .docs import icon_data
 from .spec import FmuSpec, Variable
@@ -54,9 +54,9 @@ def table_plant_spec(plant: TablePlant, model_identifier: str) -> FmuSpec:
     n, desc = plant.n, plant.desc
     f = plant.functions()
     q0 = start_pose(desc)
-    params = _param_vars(plant.params) + state_parameters(n, q0)
-    inputs = _joint_vars("tau", n, "joint torque", "N.m")
-    outputs = (_joint_vars("theta", n, "joint angle", "rad") + _joint_vars("theta_dot", n, "joint velocity", "rad/s")
+    params = param_vars(plant.params) + state_parameters(n, q0)
+    inputs = joint_vars("tau", n, "joint torque", "N.m")
+    outputs = (joint_vars("theta", n, "joint angle", "rad") + joint_vars("theta_dot", n, "joint velocity", "rad/s")
                + _xyz("ee", "TCP position", "m") + _xyz("ee_v", "TCP velocity", "m/s")
                + [Variable("f_normal", 0.0, "N", "normal contact force K delta + D delta_dot")]
                + _xyz("f_contact", "contact force on the TCP (normal and friction)", "N")
@@ -64,9 +64,9 @@ def table_plant_spec(plant: TablePlant, model_identifier: str) -> FmuSpec:
                + _xyz("base_moment", "moment (about the world origin) of the base on link 1", "N.m")
                + [Variable("kinetic_energy", 0.0, "J", "kinetic energy of the arm"),
                   Variable("penetration", 0.0, "m", "penetration delta of the TCP into the plane")]
-               + _joint_vars("tau_motor", n, "motor torque tau + g_FCI after saturation, last step", "N.m")
-               + _joint_vars("tau_friction", n, "joint friction torque (subtracted from the motor torque)", "N.m")
-               + _joint_vars("joint_stop_active", n, "1 when the joint is past a URDF limit (in its stop)", "1")
+               + joint_vars("tau_motor", n, "motor torque tau + g_FCI after saturation, last step", "N.m")
+               + joint_vars("tau_friction", n, "joint friction torque (subtracted from the motor torque)", "N.m")
+               + joint_vars("joint_stop_active", n, "1 when the joint is past a URDF limit (in its stop)", "1")
                + [Variable("limit_contact", 0.0, "1", "number of joints past a URDF limit (in their stops)"),
                   Variable("torque_saturated", 0.0, "1", "1 when some |tau + g_FCI| of the last step exceeds its "
                            "URDF effort (clipped if torque_saturation.on)"),
@@ -129,7 +129,7 @@ def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: s
               + [Variable("f_des", 0.0, "N", "desired normal contact force")]
               + _xyz("base_force", "measured force of the base on link 1 (for the delayed F_B)", "N")
               + _xyz("base_moment", "measured moment of the base on link 1 about the world origin", "N.m"))
-    outputs = (_joint_vars("tau", n, "joint torque command", "N.m")
+    outputs = (joint_vars("tau", n, "joint torque command", "N.m")
                + [Variable("saturated", 0.0, "1", "1 when a torque command was clipped to tau_max"),
                   Variable("damping_active", 0.0, "1", "1 when the law's inverses are damped (near a singularity)"),
                   Variable("damping_factor", 0.0, "1", "1 - (s / damping.threshold)^2 (0: no damping, 1: singular)"),
@@ -171,7 +171,7 @@ def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: s
 def path_spec(n_segments: int = N_SEGMENTS, model_identifier="rnsfmu_path") -> FmuSpec:
     """The reference of the spatial studies: a path of lines, arcs and pauses in a plane, and a force ramp."""
     path = build_path(n_segments)
-    params = _param_vars(path_parameters(n_segments))
+    params = param_vars(path_parameters(n_segments))
     outputs = (_xyz("p_des", "desired TCP position", "m") + _xyz("v_des", "desired TCP velocity", "m/s")
                + _xyz("a_des", "desired TCP acceleration", "m/s2")
                + [Variable("f_des", 0.0, "N", "desired normal contact force")])
@@ -191,6 +191,8 @@ def arm_specs(desc: ArmDescription, name: str | None = None) -> list[FmuSpec]:
             spatial_controller_spec(desc, "os", ids["os"]), path_spec()]
 
 
-def build_arm(desc: ArmDescription, out_dir, name: str | None = None, progress=None) -> dict[str, Path]:
-    """Build the FMUs of ``desc`` into ``out_dir`` (skipping those whose inputs did not change)."""
-    return build_specs(arm_specs(desc, name), out_dir, progress)
+def build_arm(desc: ArmDescription, out_dir, name: str | None = None, progress=None, fmi_version: int = 2,
+              scalar: bool = False) -> dict[str, Path]:
+    """Build the FMUs of ``desc`` into ``out_dir`` (skipping those whose inputs did not change); FMI 3.0 as
+    models.build_specs."""
+    return build_specs(arm_specs(desc, name), out_dir, progress, fmi_version, scalar)

@@ -422,7 +422,8 @@ def cmd_build(args) -> int:
     from .fmu import builder
     from .scenarios import load_scenario, scenario_names
     t0 = time.perf_counter()
-    fmi3 = getattr(args, "fmi", 2) == 3
+    fmi_version = getattr(args, "fmi", 2)
+    fmi3 = fmi_version == 3
     scalar = bool(getattr(args, "scalar", False))
     if scalar and not fmi3:
         raise UsageError("--scalar needs --fmi 3 (the FMI 2 FMUs have scalar variables only)")
@@ -452,23 +453,16 @@ def cmd_build(args) -> int:
                 raise UsageError(f"arm {desc.name!r} is planar: `rnsfmu build` without --arm builds its FMUs")
             if desc.n < 6:
                 raise UsageError(f"arm {desc.name!r} has {desc.n} joints: the 6-D pose task needs at least 6")
-            if fmi3:
-                from .fmu.builder3 import build_fmu3
-                from .fmu.spatial_models import arm_specs
-                for spec in arm_specs(desc, desc.name):
-                    paths.append(build_fmu3(spec, fmu_dir, scalar=scalar))
-            else:
-                paths += list(build_arm(desc, fmu_dir, name=desc.name, progress=say).values())
+            paths += list(build_arm(desc, fmu_dir, name=desc.name, progress=say, fmi_version=fmi_version,
+                                    scalar=scalar).values())
             if args.arm is not None and not fmi3:
                 names = [n for n in scenario_names("spatial") if load_scenario(n).arm == args.arm]
                 paths += [pack(load_scenario(n), fmu_dir, args.out / "ssp") for n in names]
-        elif fmi3:
-            from .fmu.builder3 import build_all3
-            paths += list(build_all3(fmu_dir, progress=say, scalar=scalar).values())
         else:
             from .fmu.models import build_all
-            paths += list(build_all(fmu_dir, progress=say).values())
-            paths += [pack(load_scenario(n), fmu_dir, args.out / "ssp") for n in scenario_names("planar")]
+            paths += list(build_all(fmu_dir, progress=say, fmi_version=fmi_version, scalar=scalar).values())
+            if not fmi3:
+                paths += [pack(load_scenario(n), fmu_dir, args.out / "ssp") for n in scenario_names("planar")]
     for path in paths:
         print(path)
     print(f"{len(paths)} files in {time.perf_counter() - t0:.1f} s", file=sys.stderr)

@@ -64,27 +64,11 @@ def fmu_specs(scenario) -> list:
 
 
 def _stale(spec, fmu_dir: Path) -> bool:
-    """Whether the builder will rebuild ``spec``: its ``needs_build(spec, out_dir)`` when it has one, else its rule
-    (the .fmu, and the first line of its stamp equal to ``input_hash``); True when in doubt. Only for the message
+    """Whether the builder will rebuild ``spec`` (``builder.needs_build``); True when in doubt. Only for the message
     before a build: what was built is read off the files afterwards (``ensure_fmus``)."""
-    if callable(getattr(builder, "needs_build", None)):
-        try:
-            return bool(builder.needs_build(spec, fmu_dir))
-        except Exception:  # noqa: BLE001
-            return True
-    mid = spec.model_identifier
-    stamp = fmu_dir / mid / "build.sha256"
-    if not (fmu_dir / f"{mid}.fmu").is_file() or not stamp.is_file():
-        return True
     try:
-        if all(hasattr(builder, n) for n in ("platform_keys", "_base_hash", "_stamp_keys", "buildable",
-                                             "_default_platforms")):
-            # the per-platform stamp: reused when it has the key of every platform build_fmu would build now
-            keys = builder.platform_keys(builder._base_hash(spec, "-O2"), builder.buildable(builder._default_platforms))
-            have = builder._stamp_keys(stamp)
-            return not all(have.get(p) == k for p, k in keys.items())
-        return stamp.read_text().split("\n", 1)[0].strip() != builder.input_hash(spec, "-O2")
-    except Exception:  # noqa: BLE001 - a changed builder: say "building", the files tell the truth
+        return bool(builder.needs_build(spec, fmu_dir))
+    except Exception:  # noqa: BLE001 - say "building", the files tell the truth
         return True
 
 

@@ -244,8 +244,8 @@ def planar_and_flex(fmus) -> dict:
 @pytest.fixture(scope="module")
 def fmi3_arrays() -> dict:
     """The planar FMI 3.0 FMUs (as tests/test_fmi3.py builds them)."""
-    from rnsfmu.fmu.builder3 import build_all3
-    return dict(build_all3(FMU3_DIR))
+    from rnsfmu.fmu.models import build_all
+    return dict(build_all(FMU3_DIR, fmi_version=3))
 
 
 # the FMI 3.0 FMUs built through CMake (slow): the plant (states, substeps) and RNS-C (the largest C), arrays and
@@ -256,17 +256,18 @@ FMI3_CMAKE = ("rnsfmu_plant", "rnsfmu_rns_controller")
 @pytest.fixture(scope="module")
 def fmi3_fmus(fmi3_arrays) -> dict:
     """... and the scalar variants of FMI3_CMAKE (the ones tests/test_fmi3_scalar.py builds too: shared)."""
-    from rnsfmu.fmu.builder3 import SCALAR_SUFFIX, build_fmu3
+    from rnsfmu.fmu.builder import SCALAR_SUFFIX, build_fmu
     from rnsfmu.fmu.models import all_specs
     specs = [s for s in all_specs() if s.model_identifier in FMI3_CMAKE]
     return {**{k: fmi3_arrays[k] for k in FMI3_CMAKE},
-            **{s.model_identifier + SCALAR_SUFFIX: build_fmu3(s, FMU3_DIR, scalar=True) for s in specs}}
+            **{s.model_identifier + SCALAR_SUFFIX: build_fmu(s, FMU3_DIR, fmi_version=3, scalar=True)
+               for s in specs}}
 
 
 def _scalar_trajectory() -> Path:
-    from rnsfmu.fmu.builder3 import build_fmu3
+    from rnsfmu.fmu.builder import build_fmu
     from rnsfmu.fmu.models import trajectory_spec
-    return build_fmu3(trajectory_spec(), FMU3_DIR, scalar=True)
+    return build_fmu(trajectory_spec(), FMU3_DIR, fmi_version=3, scalar=True)
 
 
 @pytest.mark.slow

@@ -1,4 +1,5 @@
-"""The FMI 3.0 FMUs (``rnsfmu build --fmi 3``, fmu_src/builder3.py, fmi3Functions.c over the core cosimulation.c, mdesc3.py).
+"""The FMI 3.0 FMUs (``rnsfmu build --fmi 3``: builder.build_fmu(..., fmi_version=3), fmi3Functions.c over the core
+cosimulation.c, mdesc.model_description(..., fmi_version=3)).
 
 * the four planar FMUs as FMI 3.0 are valid for fmpy's FMI 3 schema and checks, with 1-D arrays for the
   joint vectors, ``time`` as the independent variable and only fmi3* exports (the check can fail: the
@@ -29,8 +30,8 @@ IDS = ("rnsfmu_plant", "rnsfmu_rns_controller", "rnsfmu_os_controller", "rnsfmu_
 
 @pytest.fixture(scope="session")
 def fmus3() -> dict:
-    from rnsfmu.fmu.builder3 import build_all3
-    return build_all3(FMU3_DIR)
+    from rnsfmu.fmu.models import build_all
+    return build_all(FMU3_DIR, fmi_version=3)
 
 
 class Log:
@@ -205,7 +206,7 @@ def test_build_description(fmus3):
 def test_exports_only_fmi3(fmus3, tmp_path):
     """Every fmi3 function of fmi3Functions.h is exported and nothing else; the FMI 2.0 check refuses it."""
     from rnsfmu.fmu import builder
-    from rnsfmu.fmu.builder3 import FMI3_FUNCTIONS
+    from rnsfmu.fmu.builder import FMI3_FUNCTIONS
     with zipfile.ZipFile(fmus3["rnsfmu_plant"]) as z:
         so = tmp_path / "p.so"
         so.write_bytes(z.read("binaries/x86_64-linux/rnsfmu_plant.so"))
@@ -462,13 +463,13 @@ def test_fmu_state_round_trip(fmus3, tmp_path):
 def test_cross_platform_binaries(tmp_path):
     """The trajectory FMU as FMI 3.0 for every platform this machine can build, in the FMI 3.0 folders."""
     from rnsfmu.fmu import builder
-    from rnsfmu.fmu.builder3 import build_fmu3
-    from rnsfmu.fmu.mdesc3 import PLATFORM_TUPLES
+    from rnsfmu.fmu.builder import PLATFORM_TUPLES
     from rnsfmu.fmu.models import trajectory_spec
     have = builder.available_platforms()
     if have == ["linux64"]:
         pytest.skip("no cross compiler here (pip install 'rnsfmu[cross]')")
-    fmu = build_fmu3(trajectory_spec(), FMU3_DIR.parent / "fmus3-cross", platforms=",".join(have))  # cached
+    fmu = builder.build_fmu(trajectory_spec(), FMU3_DIR.parent / "fmus3-cross", platforms=",".join(have),
+                            fmi_version=3)  # cached
     with zipfile.ZipFile(fmu) as z:
         names = set(z.namelist())
         for p in have:
@@ -882,10 +883,10 @@ def test_me_call_sequence(fmus3, tmp_path):
 @pytest.mark.slow
 def test_build_key_has_the_version(fmus3):
     """The FMI 3.0 build key differs from the FMI 2.0 one of the same spec; an unchanged FMU is not rebuilt."""
-    from rnsfmu.fmu import builder, builder3
+    from rnsfmu.fmu import builder
     from rnsfmu.fmu.models import trajectory_spec
     spec = trajectory_spec()
-    assert builder3._base_hash3(spec, "-O2") != builder._base_hash(spec, "-O2")
+    assert builder.input_hash(spec, "-O2", fmi_version=3) != builder.input_hash(spec, "-O2")
     before = fmus3["rnsfmu_trajectory"].stat().st_mtime_ns
     assert builder.build_fmu(spec, FMU3_DIR, fmi_version=3) == fmus3["rnsfmu_trajectory"]
     assert fmus3["rnsfmu_trajectory"].stat().st_mtime_ns == before

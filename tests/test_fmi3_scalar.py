@@ -32,10 +32,10 @@ class _Scalar(dict):
     (unless up to date): the tests of the default run need the plant, RNS-C and the trajectory only."""
 
     def __missing__(self, mid):
-        from rnsfmu.fmu.builder3 import build_fmu3
+        from rnsfmu.fmu.builder import build_fmu
         from rnsfmu.fmu.models import all_specs
         spec = next(s for s in all_specs() if s.model_identifier == mid)
-        self[mid] = build_fmu3(spec, FMU3_DIR, scalar=True)
+        self[mid] = build_fmu(spec, FMU3_DIR, fmi_version=3, scalar=True)
         return self[mid]
 
 
@@ -46,7 +46,7 @@ def fmus3s() -> dict:
 
 def test_scalar_description(fmus, fmus3s):
     from fmpy.validation import validate_fmu
-    from rnsfmu.fmu.builder3 import SCALAR_SUFFIX
+    from rnsfmu.fmu.builder import SCALAR_SUFFIX
     for mid in ("rnsfmu_plant", "rnsfmu_rns_controller", "rnsfmu_trajectory"):
         f3 = fmus3s[mid]
         assert f3 == FMU3_DIR / f"{mid}{SCALAR_SUFFIX}.fmu"

@@ -653,7 +653,7 @@ def test_instantiate_refusals(fmus):
 
 def test_writable_global_check_is_real(tmp_path):
     """The build refuses generated code with mutable global state."""
-    from rnsfmu.fmu import builder
+    from rnsfmu.fmu import binformat
     if shutil.which("objdump") is None:
         pytest.skip("needs objdump")
     src = tmp_path / "g.c"
@@ -661,7 +661,7 @@ def test_writable_global_check_is_real(tmp_path):
                    "double use(int i) { buf[i] = ok[i]; counter++; return buf[0]; }\n")
     obj = tmp_path / "g.o"
     subprocess.run(["gcc", "-O2", "-fPIC", "-c", str(src), "-o", str(obj)], check=True)
-    bad = builder._writable_objects(obj)
+    bad = binformat.writable_objects(obj)
     assert any("counter" in b for b in bad) and any("buf" in b for b in bad)
     assert not any(b.startswith("ok ") for b in bad)
 

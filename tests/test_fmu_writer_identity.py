@@ -79,64 +79,22 @@ def project_specs() -> dict:
 
 
 def artefacts(spec, fmi_version: int, scalar: bool, work: Path) -> dict[str, bytes]:
-    """{archive member: bytes} of what the builder of the code before issue 22 put into the .fmu but the binaries
-    (its _build_locked steps, in its order, without compiling)."""
-    from rnsfmu.fmu import builder, codegen, docs, mdesc
+    """{archive member: bytes} of what build_fmu puts into the .fmu but the binaries: modelDescription.xml and the
+    members of builder.stage (what build_fmu zips after the binaries), the standard FMI 2.0 headers left out."""
+    from rnsfmu.fmu import builder, codegen
     bdir = work / "b"
     if bdir.exists():
         shutil.rmtree(bdir)
-    src = bdir / "sources"
-    src.mkdir(parents=True)
-    out: dict[str, bytes] = {}
+    if scalar:
+        spec = builder.scalar_spec(spec)
+    members = builder.stage(spec, codegen.validate(spec), bdir, fmi_version, scalar)
+    out = {"modelDescription.xml": (bdir / "modelDescription.xml").read_bytes()}
+    for name, what in members:
+        out[name] = what if isinstance(what, bytes) else Path(what).read_bytes()
+    names = sorted(n[len("sources/"):] for n in out if n.startswith("sources/"))
     if fmi_version == 2:
-        table = codegen.validate(spec)
-        fns = codegen.entry_functions(spec)
-        c_names, h_names = codegen.generate_casadi(spec, fns, src)
-        for f in builder.WRAPPER_FILES:
-            shutil.copyfile(builder.HERE / f, src / f)
-        guid = builder.make_guid(table, "".join((src / c).read_text() for c in c_names),
-                                 builder.wrapper_text(builder.WRAPPER_FILES))
-        (src / "model_config.h").write_text(codegen.config_header(spec, table, fns, guid, h_names))
-        source_files = [f for f in builder.WRAPPER_FILES if f.endswith(".c")] + list(c_names)
-        (bdir / "modelDescription.xml").write_text(
-            mdesc.model_description(spec, table, guid, source_files, mdesc.generation_date()))
-        (src / "buildDescription.xml").write_text(mdesc.build_description(spec, source_files))
-        page = docs.index_html(spec, table, guid)
-        icon_member = "model.png"
-        names = sorted([p.name for p in src.iterdir()] + list(builder.FMI_HEADERS))
-    else:
-        from rnsfmu.fmu import builder3, mdesc3
-        if scalar:
-            spec = builder3.scalar_spec(spec)
-        table = codegen.validate(spec)
-        fns = codegen.entry_functions(spec)
-        c_names, h_names = codegen.generate_casadi(spec, fns, src)
-        adj = mdesc3.adjoint_functions(spec)
-        a_name, ah_name = mdesc3.generate_adjoint(spec, adj, src)
-        for f in builder3.WRAPPER_FILES:
-            shutil.copyfile(builder3.HERE / f, src / f)
-        for f in builder3.FMI3_HEADERS:
-            shutil.copyfile(builder3.HEADER_DIR / f, src / f)
-        token = builder.make_guid(table, "".join((src / c).read_text() for c in c_names) + (src / a_name).read_text(),
-                                  builder.wrapper_text(builder3.WRAPPER_FILES))
-        vars3 = mdesc3.variables3(spec, table, scalar)
-        ders = mdesc3.states3(spec, table, vars3)
-        (src / "model_config.h").write_text(codegen.config_header(spec, table, fns, token, h_names))
-        (src / "model_config3.h").write_text(mdesc3.config_header3(spec, vars3, fns, adj, ah_name, ders))
-        source_files = [f for f in builder3.WRAPPER_FILES if f.endswith(".c")] + [*c_names, a_name]
-        (bdir / "modelDescription.xml").write_text(
-            mdesc3.model_description3(spec, table, vars3, token, mdesc.generation_date()))
-        (src / "buildDescription.xml").write_text(mdesc3.build_description3(spec, source_files))
-        page = builder3._documentation(spec, table, vars3, token, scalar)
-        icon_member = "terminalsAndIcons/icon.png"
-        names = sorted(p.name for p in src.iterdir())
-    out["modelDescription.xml"] = (bdir / "modelDescription.xml").read_bytes()
-    for p in sorted(src.iterdir()):
-        out[f"sources/{p.name}"] = p.read_bytes()
-    out["documentation/index.html"] = page.encode("utf-8")
-    icon = (spec.extra or {}).get("icon")
-    if icon:
-        out[icon_member] = docs.icon_png(icon)
+        for h in builder.FMI_HEADERS:
+            del out[f"sources/{h}"]
     out["sources/ (listing)"] = "\n".join(names).encode()
     return out
 

@@ -282,8 +282,8 @@ def san_harness3(fuzz_cache, sanitizers) -> Path:
 def fuzz_fmus3() -> dict[str, Path]:
     """model identifier -> built FMI 3.0 FMU folder (those of tests/test_fmi3.py: the builder's cache is
     content-hashed and locked, so both share one build)."""
-    from rnsfmu.fmu.builder3 import build_all3
-    return {mid: fmu.with_suffix("") for mid, fmu in build_all3(FMU3_DIR).items()}
+    from rnsfmu.fmu.models import build_all
+    return {mid: fmu.with_suffix("") for mid, fmu in build_all(FMU3_DIR, fmi_version=3).items()}
 
 
 @pytest.fixture(scope="session")

@@ -3,8 +3,9 @@
 * the family of a run is decided by the registry (``rnsfmu.family``) and acted on by each family's own modules
   (``Family.modules``, ``rnsfmu/families/``): no other module compares a family;
 * ``fmu_src/`` and ``ssp/`` (the generic FMI and SSP machinery) import nothing of the study layer (``rnsfmu/``);
-* the modules of ``rnsfmu/``, ``ssp/``, ``plant/`` and ``controller/`` import one another without a circle, the
-  imports inside functions counted (a lazy import is a dependency too);
+* the modules of every package (``fmu_src/`` too) import one another without a circle, the imports inside
+  functions counted (a lazy import is a dependency too);
+* ``fmu_src/``'s modules use no private name of another module and import at their top (but LAZY);
 * one ``.ssp`` reader: no module outside ``ssp/`` opens an archive with ``zipfile``.
 The checks are tried on crafted sources too, so a broken check cannot pass by finding nothing."""
 import ast
@@ -93,6 +94,51 @@ def cycles(g: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+def private_uses(name: str, text: str, known) -> list[str]:
+    """The private names (``_x``, not dunder) of other project modules that module ``name`` imports or reads
+    off an imported module."""
+    package = name.rsplit(".", 1)[0] if not name.endswith("__init__") else name
+    tree = ast.parse(text)
+    aliases, out = {}, []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            base = (".".join(package.split(".")[:len(package.split(".")) - (node.level - 1)]
+                             + ([node.module] if node.module else [])) if node.level else node.module)
+            for a in node.names:
+                if f"{base}.{a.name}" in known:            # `from . import x`: the module x
+                    aliases[a.asname or a.name] = f"{base}.{a.name}"
+                elif base in known and a.name.startswith("_") and not a.name.startswith("__"):
+                    out.append(f"{base}.{a.name}")
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name in known and a.asname:
+                    aliases[a.asname] = a.name
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases
+                and node.attr.startswith("_") and not node.attr.startswith("__")
+                and aliases[node.value.id] != name):
+            out.append(f"{aliases[node.value.id]}.{node.attr}")
+    return sorted(set(out))
+
+
+# imports a module of fmu_src/ may make inside a function: heavy to import (matplotlib: only for an icon) or
+# optional (the packages searched for the FMI 2.0 headers, POSIX's fcntl)
+LAZY = {"matplotlib", "matplotlib.figure", "fmu_manipulation_toolbox", "fmpy", "fcntl"}
+
+
+def inner_imports(text: str) -> list[str]:
+    """The modules imported inside a function or class of ``text`` (relative ones with their leading dots)."""
+    out = []
+    for top in ast.parse(text).body:
+        if isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            for node in ast.walk(top):
+                if isinstance(node, ast.Import):
+                    out += [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom):
+                    out.append("." * node.level + (node.module or ""))
+    return out
+
+
 def family_tests(text: str) -> list[str]:
     """The lines of ``text`` (comments and docstrings left out) that compare a family."""
     code = set()
@@ -113,6 +159,15 @@ def family_modules() -> set[str]:
 # ------------------------------------------------------------------ the checks tried on crafted input
 
 def test_the_checks_find_what_they_look_for():
+    known = {"rnsfmu.fmu.models", "rnsfmu.fmu.builder", "rnsfmu.fmu.flex"}
+    assert private_uses("rnsfmu.fmu.flex", "from .models import _joint_vars, law\n", known) == \
+        ["rnsfmu.fmu.models._joint_vars"]
+    assert private_uses("rnsfmu.fmu.flex", "from . import builder\nk = builder._base_hash(s)\n", known) == \
+        ["rnsfmu.fmu.builder._base_hash"]
+    assert private_uses("rnsfmu.fmu.flex", "from . import builder\nk = builder.input_hash(s)\n", known) == []
+    assert inner_imports("def f():\n    from .builder import build_fmu\n    import matplotlib\n") == \
+        [".builder", "matplotlib"]
+    assert inner_imports("import os\nfrom .x import y\n") == []
     assert family_tests('if s.family == "spatial":\n    pass\n')
     assert family_tests('x = scenario_family(n) != "flex"\n')
     assert family_tests('ok = "planar" == kind\n')
@@ -168,12 +223,23 @@ def test_fmu_and_ssp_import_nothing_of_the_study_layer():
 
 
 def test_no_import_cycle():
-    g = graph()
-    # fmu_src/'s builder.py <-> builder3.py <-> models.py is being merged into one builder (issue 22 item 3): the
-    # FMI layer's modules are checked against the study layer above, their own circle is left to that work
-    mine = {m: {w for w in ws if not w.startswith("rnsfmu.fmu")} for m, ws in g.items()
-            if not m.startswith("rnsfmu.fmu")}
-    assert cycles(mine) == []
+    assert cycles(graph()) == []
+
+
+def test_fmu_modules_use_no_private_name_of_another():
+    """fmu_src/'s modules name nothing private of another project module: no ``from .x import _y``, no
+    ``x._y`` of an imported module (what one module offers another is public)."""
+    mods = modules()
+    bad = {name: hits for name, path in mods.items() if name.startswith("rnsfmu.fmu")
+           for hits in [private_uses(name, path.read_text(encoding="utf-8"), mods)] if hits}
+    assert bad == {}
+
+
+def test_fmu_modules_import_at_the_top():
+    """fmu_src/'s imports stand at the top of each module; only the heavy or optional ones (LAZY) inside."""
+    bad = {name: inner for name, path in modules().items() if name.startswith("rnsfmu.fmu")
+           for inner in [[m for m in inner_imports(path.read_text(encoding="utf-8")) if m not in LAZY]] if inner}
+    assert bad == {}
 
 
 def test_one_ssp_reader():

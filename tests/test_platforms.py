@@ -186,7 +186,7 @@ def test_writable_globals_found_in_cross_objects(tmp_path, platform):
         obj = tmp_path / f"g-{t.arch}.o"
         subprocess.run([*t.cc, "-O2", *t.compile_flags, "-c", str(tmp_path / "g.c"), "-o", str(obj)],
                        check=True, cwd=tmp_path)
-        bad = builder._writable_objects(obj)
+        bad = binformat.writable_objects(obj)
         assert any("counter" in b for b in bad) and any("buf" in b for b in bad), (t.arch, bad)
         assert not any("ok" in b.split()[0] for b in bad), (t.arch, bad)
 
