@@ -56,3 +56,27 @@ def test_stage_writes_the_versions_own_files(tmp_path, monkeypatch, fmi_version,
     md = (tmp_path / "b" / "modelDescription.xml").read_text()
     assert f'fmiVersion="{fmi_version}.0"' in md and f'modelIdentifier="{mid}"' in md
     assert mid.endswith(builder.SCALAR_SUFFIX) == scalar
+
+
+@pytest.mark.parametrize("argv,fmi_version,scalar,ids", [
+    (["--fmi", "3"], 3, False, ["rnsfmu_plant", "rnsfmu_rns_controller", "rnsfmu_os_controller", "rnsfmu_trajectory"]),
+    (["--fmi", "3", "--scalar"], 3, True, ["rnsfmu_plant", "rnsfmu_rns_controller", "rnsfmu_os_controller",
+                                            "rnsfmu_trajectory"]),
+    (["--fmi", "3", "--scalar", "--arm", "panda"], 3, True, ["rnsfmu_panda_plant", "rnsfmu_panda_rns_controller",
+                                                              "rnsfmu_panda_os_controller", "rnsfmu_path"]),
+])
+def test_cli_build_fmi3_goes_through_the_one_builder(tmp_path, monkeypatch, capsys, argv, fmi_version, scalar, ids):
+    """``rnsfmu build --fmi 3 [--scalar] [--arm A]`` builds each FMU with build_fmu(..., fmi_version=3, scalar)
+    into OUT/fmus3 and packs no .ssp (build_fmu replaced by a recorder: nothing compiled)."""
+    from rnsfmu import cli
+    from rnsfmu.fmu import models
+    calls = []
+
+    def fake(spec, out_dir, fmi_version=2, scalar=False, **kw):
+        calls.append((spec.model_identifier, fmi_version, scalar, out_dir))
+        return tmp_path / "fmus3" / f"{spec.model_identifier}{builder.SCALAR_SUFFIX if scalar else ''}.fmu"
+    monkeypatch.setattr(models, "build_fmu", fake)
+    assert cli.main(["build", *argv, "--platforms", "linux64", "--out", str(tmp_path)]) == 0
+    assert calls == [(m, fmi_version, scalar, tmp_path / "fmus3") for m in ids]
+    out = capsys.readouterr().out.split()
+    assert out == [str(tmp_path / "fmus3" / f"{m}{builder.SCALAR_SUFFIX if scalar else ''}.fmu") for m in ids]
