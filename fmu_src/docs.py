@@ -61,7 +61,7 @@ def _study_candidates(n: int, axes: tuple[str, ...]) -> list[tuple[str, str, lis
     axes: the planar study's plane axes (from the FMU's base_force_* names)."""
     return [("the planar study (scenarios of rnsfmu/scenarios.toml)", "trajectory \u2192 controller \u2194 plant",
              planar_connections(n, axes)),
-            ("the spatial study (rnsfmu/spatial_scenarios.py)", "path \u2192 controller \u2194 plant",
+            ("the spatial study (rnsfmu/families/spatial/system.py)", "path \u2192 controller \u2194 plant",
              spatial_connections(n))]
 
 
