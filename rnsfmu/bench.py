@@ -38,6 +38,26 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+from fmpy.ssp.simulation import simulate_ssp
+
+from . import sweep
+from .controller import Controller
+from .controller.spatial import SpatialController, example_inputs, panda_law_functions
+from .engines import build_fmus, pack, to_table
+from .families.planar.study import simulate
+from .fmu import builder
+from .fmu.models import build_all
+from .fmu.spatial_models import build_arm
+from .numpy_laws import PlanarArm, law, plant_step
+from .plant import ArmModel, panda
+from .plant.arms import arm_description
+from .plant.description import panda_urdf_path
+from .plant.table import TablePlant
+from .progress import BuildProgress
+from .scenarios import load_scenario, plant_system
+from .ssp.cosim import LIBCOSIM_MISSING, have_libcosim, simulate_libcosim
+from .ssp.instance import FmuInstance, address
+from .ssp.runner import RawResult, simulate as run_archive
 
 HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -133,7 +153,6 @@ def _open_fmu(fmu_path: Path, params: dict | None = None):
     """The FMU through the runner's own instance wrapper (``ssp.instance.FmuInstance``): extracted into a folder of
     its own, instantiated, ``params`` set by type, initialised. Its ``raw()`` calls are the runner's stepping
     route, its ``fmu`` fmpy's FMU2Slave."""
-    from .ssp.instance import FmuInstance
     fmu = FmuInstance.open(fmu_path, "bench")
     try:
         fmu.start(params or {})
@@ -146,7 +165,6 @@ def _open_fmu(fmu_path: Path, params: dict | None = None):
 def _fmu_rows(fmu_path, params, in_names, in_values, out_names, expected, calls, repeats):
     """Two rows for one FMU: set the inputs, doStep(1 ms), get the outputs, by the runner's raw ctypes calls
     (``FmuInstance.raw``, preallocated arrays) and by fmpy's FMU2Slave."""
-    from .ssp.instance import address
     rows = {}
     fmu = _open_fmu(fmu_path, params)
     raw = fmu.raw()
@@ -185,9 +203,6 @@ def _fmu_rows(fmu_path, params, in_names, in_values, out_names, expected, calls,
 
 
 def _law_rows(kind, fmus, calls, repeats, workdir):
-    from .controller import Controller
-    from .numpy_laws import PlanarArm, law
-    from .scenarios import load_scenario, plant_system
     sc = load_scenario(f"study1-{kind}")
     plant = plant_system()
     ctrl = Controller(plant.arm, kind)
@@ -221,8 +236,6 @@ def _law_rows(kind, fmus, calls, repeats, workdir):
 
 
 def _plant_rows(fmus, calls, repeats, workdir):
-    from .numpy_laws import PlanarArm, plant_step
-    from .scenarios import load_scenario, plant_system
     sc = load_scenario("study1-rns")
     plant = plant_system()
     f = plant.functions()
@@ -262,7 +275,6 @@ OPT_LEVELS = ("-O1", "-O3")       # the Panda's C harness rows also compiled at 
 def _panda_arm():
     """The Panda as the Panda laws of ``controller.spatial.panda_law_functions`` build it (``plant.panda()``'s
     description: panda_hand, its ready pose), through the public names of ``plant``."""
-    from .plant import ArmModel, panda
     return ArmModel(panda())
 
 
@@ -282,8 +294,6 @@ def _panda_rows(calls, repeats, workdir):
     """The 7-joint Panda (6-D pose task; controller/spatial.py, plant/recursive.py): the laws and a plant step
     (1 ms = 10 RK4 substeps of the forward dynamics with a spring-damper point contact on a plane at the EE),
     generated C of the recursive version and of the first, expanded-matrix version, and CasADi from Python."""
-    from .controller.spatial import SpatialController, example_inputs, panda_law_functions
-    from .plant.table import TablePlant
     laws, args = panda_law_functions(), example_inputs()
     arm, q, x, tau, point = _panda_state()
     levels = () if repeats < 5 else OPT_LEVELS          # quick mode: -O2 only
@@ -413,7 +423,6 @@ def _pinocchio_includes():
 def pinocchio_model(arm: str = "panda"):
     """Pinocchio's model of ``arm`` from its URDF (the Panda: fingers locked, as the tests build it)."""
     import pinocchio as pin
-    from .plant.description import panda_urdf_path
     if arm != "panda":
         raise ValueError(f"the Pinocchio yardstick is built for the Panda only, not {arm!r}")
     full = pin.buildModelFromUrdf(str(panda_urdf_path()))
@@ -500,12 +509,6 @@ def study_child(engine: str, ssp_path: str) -> None:
     the study's table made of its signals afterwards (``engines.to_table``: the family's derived columns; what
     ``engines.run_ssp`` adds), the stepping loop that ran, and the peak RSS."""
     import resource
-    from .families.planar.study import simulate
-    from .scenarios import load_scenario
-    from .engines import to_table
-    from .ssp.cosim import simulate_libcosim
-    from .ssp.runner import RawResult, simulate as run_archive
-    from fmpy.ssp.simulation import simulate_ssp
     runs = {
         "reference": lambda: simulate(load_scenario("study1-rns"), progress=False),
         "fmpy-gs": lambda: run_archive(ssp_path, algorithm="gauss-seidel"),
@@ -550,7 +553,6 @@ def _libcosim_bare(ssp_path):
 
 
 def _study_rows(ssp_path, repeats, engines):
-    from .ssp.cosim import LIBCOSIM_MISSING, have_libcosim
     if not have_libcosim() and any(e.startswith("libcosim") for e in engines):
         print(f"bench: the libcosim rows are left out ({LIBCOSIM_MISSING})", file=sys.stderr)
         engines = [e for e in engines if not e.startswith("libcosim")]
@@ -580,12 +582,20 @@ def _study_rows(ssp_path, repeats, engines):
 
 
 PANDA_STUDY_TARGET = 30.0      # x real time, panda-rns through the fmpy runner (Gauss-Seidel): issue 21 item 3
+SWEEP_TARGET = 1.8             # 2 workers' throughput over one worker's, on an idle machine: issue 21 item 4
+
+
+def _sweep_rows(quick: bool) -> dict:
+    """sweep.scaling of study1-rns (16 runs; quick: 4) on 1 and 2 workers, or why it could not run."""
+    try:
+        return sweep.scaling("study1-rns", ["surface.stiffness=log:2e4..1e5"], samples=4 if quick else 16,
+                             workers=(1, 2))
+    except Exception as exc:  # noqa: BLE001 - a row that says why (no Dask cluster here, ...)
+        return {"error": f"{type(exc).__name__}: {exc}"}
 
 
 def _panda_study_rows(fmu_dir, work, repeats):
     """panda-rns (15 s, 15000 steps of 3 FMUs, 7 joints) through the fmpy runner, as the study1-rns rows."""
-    from .engines import build_fmus, pack
-    from .scenarios import load_scenario
     s = load_scenario("panda-rns")
     path = pack(s, build_fmus(s, fmu_dir), work / "ssp")
     rows = _study_rows(path, repeats, ["fmpy-gs", "libcosim"])
@@ -596,7 +606,6 @@ def _panda_study_rows(fmu_dir, work, repeats):
 
 def run_bench(quick=False, json_path=None, engines=None, fmu_dir=None, out=sys.stdout) -> dict:
     """Run every row and print the table; returns the numbers (also written to ``json_path``)."""
-    from .fmu.models import build_all
     fmu_dir = Path(fmu_dir or Path("build") / "fmus")
     calls, repeats = (2000, 3) if quick else (200000, 7)
     fmus = build_all(fmu_dir)
@@ -617,6 +626,7 @@ def run_bench(quick=False, json_path=None, engines=None, fmu_dir=None, out=sys.s
         ssp_path = build_ssp("study1-rns", fmu_dir, work / "ssp")
         result["study"] = _study_rows(ssp_path, 1 if quick else 3, engines)
         result["panda_study"] = _panda_study_rows(fmu_dir, work, 1 if quick else 3)
+        result["sweep"] = _sweep_rows(quick)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print_table(result, out)
@@ -689,10 +699,30 @@ def print_table(result, out=sys.stdout):
             rt = gs["seconds"] / _stats(gs["walls"])[0]
             w(f"target: fmpy-gs >= {PANDA_STUDY_TARGET:g}x real time (whole run): "
               f"{'met' if rt >= PANDA_STUDY_TARGET else 'MISSED'} ({rt:.1f}x)\n")
+    _sweep_lines(w, result.get("sweep"))
     w("wall: loading, instantiating and stepping (the runner's simulate), in a child process (imports excluded); "
       "stepping: the master's stepping loop alone; table: the study's table made of the signals afterwards "
       "(engines.to_table, the family's derived columns), timed apart; loop: the fmpy runner's stepping loop "
       "(c or python).\n")
+
+
+def _sweep_lines(w, sw) -> None:
+    if not sw:
+        return
+    if sw.get("error"):
+        w(f"\nsweep scaling: not run: {sw['error']}\n")
+        return
+    w(f"\n{'sweep of ' + sw['scenario'] + ' (' + str(sw['samples']) + ' runs)':<34}{'load':>6}{'wall s':>8}"
+      f"{'runs/s':>8}{'x 1':>6}{'CPU s/run':>11}{'CPU runs/s':>12}{'x 1':>6}{'CPU share':>11}\n")
+    for r in sw["rows"]:
+        w(f"{str(r['workers']) + ' worker(s)':<34}{r['load']:>6.1f}{r['wall_seconds']:>8.2f}{r['runs_per_second']:>8.2f}"
+          f"{r['speedup']:>6.2f}{r['mean_run_cpu_seconds']:>11.3f}{r['cpu_runs_per_second']:>12.2f}"
+          f"{r['cpu_speedup']:>6.2f}{r['cpu_share']:>11.0%}\n")
+    two = next((r for r in sw["rows"] if r["workers"] == 2), None)
+    if two:
+        w(f"target: 2 workers >= {SWEEP_TARGET:g}x one on an idle machine: wall {two['speedup']:.2f}x, CPU-based "
+          f"{two['cpu_speedup']:.2f}x (CPU-based: workers / CPU s per run, what the workers give with a core each; "
+          f"CPU share: the runs' CPU s over workers x wall s)\n")
 
 
 BUILD_TARGETS = {"linux64": 60.0, "all": 180.0}   # s of wall time, the four FMUs of a 7-joint arm, idle 2 cores
@@ -703,10 +733,6 @@ def build_rows(arm: str = "panda", platforms=None, out_dir=None) -> dict:
     machine's) and time each step as the builder reports it: per FMU the C generation, the wall time of its
     compiles and each platform's compiler time (the sum over its compiler processes, which run in parallel), and
     the whole build's wall and CPU time (this process and its compilers), with the machine's load at the start."""
-    from .fmu import builder
-    from .fmu.spatial_models import build_arm
-    from .plant.arms import arm_description
-    from .progress import BuildProgress
     if isinstance(platforms, str):
         platforms = builder.parse_platforms(platforms)
     platforms = builder.buildable(tuple(platforms) if platforms else builder.default_platforms())
@@ -777,10 +803,11 @@ def speed_markdown(result: dict, build: dict | None = None) -> str:
                       "absolute times are several times an idle machine's and the spread between repeats is large, "
                       "so the ratios within the run (each Panda row to Pinocchio's ABA, each route to the C harness) "
                       "are the figures to read; rerun on an idle machine for absolute ones."]
-    lines += ["", "## The planar laws and plant, by route", "",
-              "| one evaluation | " + " | ".join(next(iter(result["laws"].values()))) + " |",
-              "|---|" + "---|" * len(next(iter(result["laws"].values())))]
-    for row, routes in result["laws"].items():
+    if result.get("laws"):
+        lines += ["", "## The planar laws and plant, by route", "",
+                  "| one evaluation | " + " | ".join(next(iter(result["laws"].values()))) + " |",
+                  "|---|" + "---|" * len(next(iter(result["laws"].values())))]
+    for row, routes in result.get("laws", {}).items():
         base = _stats(routes["C harness"])[0]
         cells = [_us(_stats(v)[0]) + ("" if k == "C harness" else f" ({_stats(v)[0] / base:.1f}x)")
                  for k, v in routes.items()]
@@ -835,6 +862,23 @@ def speed_markdown(result: dict, build: dict | None = None) -> str:
             rt = rows["fmpy-gs"]["seconds"] / _stats(rows["fmpy-gs"]["walls"])[0]
             lines += ["", f"Target: panda-rns through the fmpy runner >= {PANDA_STUDY_TARGET:g}x real time (whole "
                           f"run): {'met' if rt >= PANDA_STUDY_TARGET else 'missed'} ({rt:.1f}x)."]
+    sw = result.get("sweep")
+    if sw and not sw.get("error"):
+        lines += ["", f"## Sweep scaling: {sw['samples']} runs of {sw['scenario']} on a Dask LocalCluster", "",
+                  "Per worker count: the wall throughput, and the CPU-based one (workers / the mean CPU seconds of a "
+                  "run inside its worker: what the workers give when each has a core to itself), and the CPU share "
+                  "(the runs' CPU seconds over workers x wall seconds: below 100 % the machine was busy with other "
+                  "work, which the wall figure pays and the CPU-based one does not). `sweep.scaling`.", "",
+                  "| workers | load at start | wall s | runs/s | x one | CPU s per run | CPU-based runs/s | x one "
+                  "| CPU share |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in sw["rows"]:
+            lines.append(f"| {r['workers']} | {r['load']:.1f} | {r['wall_seconds']:.2f} | {r['runs_per_second']:.2f} "
+                         f"| {r['speedup']:.2f} | {r['mean_run_cpu_seconds']:.3f} | {r['cpu_runs_per_second']:.2f} "
+                         f"| {r['cpu_speedup']:.2f} | {r['cpu_share']:.0%} |")
+        two = next((r for r in sw["rows"] if r["workers"] == 2), None)
+        if two:
+            lines += ["", f"Target: 2 workers >= {SWEEP_TARGET:g}x one on an idle machine: wall {two['speedup']:.2f}x, "
+                          f"CPU-based {two['cpu_speedup']:.2f}x."]
     if build:
         load = build.get("load_at_start")
         lines += ["", f"## Build: the {build['arm']}'s four FMUs from scratch", "",
