@@ -10,7 +10,7 @@ the law -> ``writeOnce(Torques)``. What goes in and out:
   none: the law's own model gives F_B, ``fb_mode`` 0);
 * the command excludes gravity (the robot adds its own): the controller's ``fci_gravity`` = 1 (the law's
   torque minus g(q) of its model), or, for a controller without that option, its model's gravity set to 0;
-* the law: the controller FMU through fmpy's ``FMU2Slave`` (``law="fmu"``, default) or the exported C law
+* the law: the controller FMU through ``ssp.instance.FmuInstance`` (fmpy's FMU2Slave; ``law="fmu"``, default) or the exported C law
   (``law="c"``, ``rnsfmu.claw``); the path: ``rnsfmu.controller.path`` (the path FMU's CasADi function).
 
 Safety (``Guard``): every command moves from the last one by at most ``TORQUE_RATE`` * 1 ms (libfranka's
@@ -40,8 +40,6 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
 
 from . import claw, sim_robot
 from .controller.path import build_path
@@ -54,8 +52,8 @@ from .fmu.spatial_models import identifiers, spatial_controller_spec
 from .metrics import Table
 from .plant.arms import arm_description
 from .runs import one_line
-from .scenarios import ScenarioError, load_scenario
-from .scenarios import arm_functions
+from .scenarios import ScenarioError, arm_functions, load_scenario
+from .ssp.instance import FmuInstance
 
 CYCLE = 1.0e-3          # s: the FCI's period (robot time per state)
 TORQUE_RATE = 900.0     # N m/s: the command's rate limit (libfranka's limit 1000 N m/s)
@@ -103,60 +101,31 @@ def output_names(n: int) -> list[str]:
             + [f"F_B_{w}_{a}" for w in ("force", "moment") for a in "xyz"])
 
 
-def set_values(fmu, md, values: dict) -> None:
-    """Set the FMU's variables ``values`` by name, each through the setter of its type (names it lacks skipped)."""
-    by_name = {v.name: v for v in md.modelVariables}
-    groups = {"Real": ([], []), "Boolean": ([], []), "Integer": ([], []), "Enumeration": ([], [])}
-    for k, x in values.items():
-        v = by_name.get(k)
-        if v is None or v.type not in groups:
-            continue
-        vrs, vals = groups[v.type]
-        vrs.append(v.valueReference)
-        vals.append(float(x) if v.type == "Real" else (bool(x > 0.5) if v.type == "Boolean" else int(round(x))))
-    if groups["Real"][0]:
-        fmu.setReal(*groups["Real"])
-    if groups["Boolean"][0]:
-        fmu.setBoolean(*groups["Boolean"])
-    ints = (groups["Integer"][0] + groups["Enumeration"][0], groups["Integer"][1] + groups["Enumeration"][1])
-    if ints[0]:
-        fmu.setInteger(*ints)
-
-
 class FmuLaw:
-    """The controller FMU through fmpy's FMU2Slave: ``outputs(u)`` (inputs set, outputs read: direct
-    feedthrough) then ``step(t)`` (the FMU's doStep over one cycle: its integrators)."""
+    """The controller FMU through the runner's instance wrapper (``ssp.instance.FmuInstance``, on fmpy's FMU2Slave):
+    ``outputs(u)`` (inputs set, outputs read: direct feedthrough) then ``step(t)`` (the FMU's doStep over one cycle:
+    its integrators). ``values``: the scenario's parameters (names the FMU lacks are skipped)."""
 
-    def __init__(self, fmu: Path, values: dict[str, float], n: int, unpack_dir: Path):
-        md = read_model_description(str(fmu))
-        vr = {v.name: v.valueReference for v in md.modelVariables}
-        missing = [k for k in input_names(n) + output_names(n) if k not in vr]
+    def __init__(self, fmu: Path, values: dict[str, float], n: int):
+        self.inst = FmuInstance.open(fmu, name="controller")
+        missing = [k for k in input_names(n) + output_names(n) if k not in self.inst.vars]
         if missing:
+            self.inst.close()
             raise RobotError(f"{fmu.name}: no variables {missing[:3]}...: not a spatial controller FMU of {n} joints")
-        self._dir = extract(str(fmu), unzipdir=str(unpack_dir))
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._dir, modelIdentifier=md.coSimulation.modelIdentifier,
-                             instanceName="controller")
-        self.fmu.instantiate()
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        set_values(self.fmu, md, values)
-        self.fmu.exitInitializationMode()
-        self.vr_in = [vr[k] for k in input_names(n)]
-        self.vr_out = [vr[k] for k in output_names(n)]
-        self.guid = md.guid
+        self.inst.start({k: v for k, v in values.items() if k in self.inst.vars})
+        self.vr_in = [self.inst.vr[k] for k in input_names(n)]
+        self.vr_out = [self.inst.vr[k] for k in output_names(n)]
+        self.guid = self.inst.md.guid
 
     def outputs(self, u) -> np.ndarray:
-        self.fmu.setReal(self.vr_in, u)
-        return np.asarray(self.fmu.getReal(self.vr_out))
+        self.inst.fmu.setReal(self.vr_in, u)
+        return np.asarray(self.inst.fmu.getReal(self.vr_out))
 
     def step(self, t: float, h: float = CYCLE) -> None:
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        self.inst.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
 
     def close(self) -> None:
-        try:
-            self.fmu.terminate()
-        finally:
-            self.fmu.freeInstance()
+        self.inst.close()
 
 
 class CLawAdapter:
@@ -523,7 +492,7 @@ def run(scenario: str, host: str | None = None, sim: bool = False, duration: flo
     work.mkdir(parents=True, exist_ok=True)
     if law == "fmu":
         fmu = controller_fmu(s, fmu_dir, say)
-        the_law = FmuLaw(fmu, values, len(s.theta0), work / "controller")
+        the_law = FmuLaw(fmu, values, len(s.theta0))
     else:
         the_law = CLawAdapter(s, values, len(s.theta0), work / "claw", say)
     server = None

@@ -342,7 +342,7 @@ def test_c_law_on_franka_sim_gives_the_fmu_laws_torques(tmp_path):
     s = robot.load("fr3-rns-deploy", 2.0)
     from rnsfmu.engines import build_dir
     fmu = robot.controller_fmu(s, build_dir() / "fmus")
-    law = robot.FmuLaw(fmu, robot.controller_values(s), 7, tmp_path / "unpacked")
+    law = robot.FmuLaw(fmu, robot.controller_values(s), 7)
     try:
         tau_fmu = robot.replay_law(law, rows)
     finally:
