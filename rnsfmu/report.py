@@ -99,6 +99,16 @@ def tables(runs: dict[str, Run], groups, width: int = WIDTH) -> list[str]:
     return out
 
 
+def format_runs(heading: str, runs: dict[str, Run], groups, legend: list[str]) -> str:
+    """A family's report text: ``heading``, the ``groups`` tables of every run (``tables``), the failed runs with
+    their errors, then the ``legend`` lines."""
+    out = [heading, ""] + tables(runs, groups)
+    notes = [f"  {name}: {run.error}" for name, run in runs.items() if run.error]
+    if notes:
+        out += ["failed runs:"] + notes
+    return "\n".join(out + list(legend))
+
+
 # ------------------------------------------------------------------ plots
 
 def pyplot():

@@ -14,7 +14,7 @@ SHORT = {"stop_time": 2.3, "seg1.duration": 1.0}      # one (fast) closed circle
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     from rnsfmu.cli import execute
-    from rnsfmu.report import Run
+    from rnsfmu.report import WIDTH, Run
     from rnsfmu.families.spatial.report import spatial_scenario
     out = tmp_path_factory.mktemp("spatial_report")
     runs = {}
@@ -27,8 +27,8 @@ def runs(tmp_path_factory):
 
 
 def test_format_spatial_table(runs):
-    from rnsfmu.report import Run
-    from rnsfmu.families.spatial.report import WIDTH, circle_drifts, format_spatial_table
+    from rnsfmu.report import WIDTH, Run
+    from rnsfmu.families.spatial.report import circle_drifts, format_spatial_table
     all_runs = dict(runs)
     all_runs["panda-rns-broken"] = Run(runs["panda-rns21"].scenario, None, {}, "unstable run at t = 1 s", math.nan)
     text = format_spatial_table(all_runs, "reference")
@@ -50,7 +50,7 @@ def test_format_spatial_table(runs):
 
 
 def test_plot_spatial_one_set_per_sampling_period(runs, tmp_path):
-    from rnsfmu.report import Run
+    from rnsfmu.report import WIDTH, Run
     from rnsfmu.families.spatial.report import plot_spatial
     r = runs["panda-rns21"]
     fine = dataclasses.replace(r.scenario, name="panda-rns21-0.1ms", sampling_period=1e-4)

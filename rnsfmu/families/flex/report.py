@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ...report import (COND_COUPLING, FORCE_AFTER_1S, HALF_CYCLE_QD, MAX_TAU, PEAK_QD, RUN_SECONDS, T_PEAK, Run,
-                       metric, pyplot, save, tables)
+                       format_runs, metric, pyplot, save)
 from .study import fixed_base_gap, vibration, world_task
 
 FLEX_GROUPS = [
@@ -63,11 +63,7 @@ def add_fixed_base_gaps(runs: dict[str, Run]) -> None:
 
 def format_flex_table(runs: dict[str, Run], engine: str = "reference") -> str:
     add_fixed_base_gaps(runs)
-    out = [f"engine: {engine}", ""] + tables(runs, FLEX_GROUPS)
-    notes = [f"  {name}: {run.error}" for name, run in runs.items() if run.error]
-    if notes:
-        out += ["failed runs:"] + notes
-    return "\n".join(out + NOTES)
+    return format_runs(f"engine: {engine}", runs, FLEX_GROUPS, NOTES)
 
 
 def markdown_table(runs: dict[str, Run]) -> str:

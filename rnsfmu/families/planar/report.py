@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from ...report import (COND_COUPLING, FORCE_AFTER_1S, HALF_CYCLE_QD, MAX_KE, MAX_TAU, PEAK_QD, RUN_SECONDS, T_PEAK, Run,
-                       log_floor, metric, positive, pyplot, save, tables)
+                       format_runs, log_floor, metric, positive, pyplot, save)
 from ...scenarios import Scenario, plant_system
 
 
@@ -78,15 +78,11 @@ GROUPS = [
 
 def format_table(runs: dict[str, Run], engine: str = "reference") -> str:
     """The planar figures of every run, as tables of at most ``WIDTH`` characters."""
-    out = [f"engine: {engine}", ""] + tables(runs, GROUPS)
-    notes = [f"  {name}: {run.error}" for name, run in runs.items() if run.error]
-    if notes:
-        out += ["failed runs:"] + notes
-    out += ["paper: Sec. 5.3.1 (+-45 deg arc, centre and timing not given; shown beside both amplitudes;",
-            "  '~' = 'of the order of'); blank: the paper gives no figure.",
-            "ns decay: fitted rate of RNS-C's |(I - M_Al^+ M_Al) qd| / OS-C's |(I - J_M# J) qd|_M",
-            "  (K = 1/s expected); ns(0), ns(end): Euclidean null-space norms."]
-    return "\n".join(out)
+    return format_runs(f"engine: {engine}", runs, GROUPS, [
+        "paper: Sec. 5.3.1 (+-45 deg arc, centre and timing not given; shown beside both amplitudes;",
+        "  '~' = 'of the order of'); blank: the paper gives no figure.",
+        "ns decay: fitted rate of RNS-C's |(I - M_Al^+ M_Al) qd| / OS-C's |(I - J_M# J) qd|_M",
+        "  (K = 1/s expected); ns(0), ns(end): Euclidean null-space norms."])
 
 
 def _label(name: str) -> str:

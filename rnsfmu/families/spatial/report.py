@@ -24,8 +24,7 @@ import numpy as np
 
 from ...controller.path import build_path, segment_ends
 from ...plant.recursive import rns_terms
-from ...report import (FORCE_AFTER_1S, MAX_KE, PEAK_QD, RUN_SECONDS, WIDTH, Run, format_value, metric, pyplot, save,
-                       tables)
+from ...report import FORCE_AFTER_1S, MAX_KE, PEAK_QD, RUN_SECONDS, Run, format_runs, metric, pyplot, save, tables
 from ...runs import execute
 from ...scenarios import load_scenario
 from .scenarios import table_plant, task_controller
@@ -150,16 +149,12 @@ GROUPS = [
 
 def format_spatial_table(runs: dict[str, Run], engine: str = "reference") -> str:
     """The spatial figures of every run, as tables of at most ``WIDTH`` characters."""
-    out = [f"spatial study, engine: {engine}", ""] + tables(runs, GROUPS)
-    notes = [f"  {name}: {run.error}" for name, run in runs.items() if run.error]
-    if notes:
-        out += ["failed runs:"] + notes
-    out += ["max|dp|: TCP error in the table plane; cond(Jv): max cond of the 3x3 translational block",
-            "  of J M^-1 J^T; tau/lim, qd/lim: max_i |tau_i|/tau_lim_i, |qd_i|/qd_lim_i (URDF limits);",
-            "  range+: how far a joint leaves its URDF range; circ k: |theta(end) - theta(start)| of circle k.",
-            "an independent reference run: panda-rns21 |qd|1 = 0.027 rad/s at 1 ms, 0.0026 at",
-            "  0.1 ms; ideal resolution leaves 0.146 rad per circle."]
-    return "\n".join(out)
+    return format_runs(f"spatial study, engine: {engine}", runs, GROUPS, [
+        "max|dp|: TCP error in the table plane; cond(Jv): max cond of the 3x3 translational block",
+        "  of J M^-1 J^T; tau/lim, qd/lim: max_i |tau_i|/tau_lim_i, |qd_i|/qd_lim_i (URDF limits);",
+        "  range+: how far a joint leaves its URDF range; circ k: |theta(end) - theta(start)| of circle k.",
+        "an independent reference run: panda-rns21 |qd|1 = 0.027 rad/s at 1 ms, 0.0026 at",
+        "  0.1 ms; ideal resolution leaves 0.146 rad per circle."])
 
 
 # ------------------------------------------------------------------ plots
