@@ -61,11 +61,20 @@ AD_OPT_LEVEL = "-O1"
 # internal symbols (casadi_f0, casadi_s0, ...) get the model identifier.
 # Each generated file of an FMU has its own prefix (``<id>_``, ``<id>_ad_``): CasADi also emits a few non-static
 # helpers (casadi_version, ..._copy) under it, which would clash between the two files.
-def codegen_options(model_identifier: str, prefix: str | None = None) -> dict:
+# avoid_stack (``work_in_memory``): an SX function's intermediate values in the caller's work array w instead of
+# local variables. The FMUs keep them in locals (issue 21 item 1: the compiler puts them in registers and the
+# stack frame; stores to w[] it must keep, and check against every pointer, are what made the large files slow
+# to compile and the code slow to run). Measured on the Panda (gcc 12, one compiler process): the RNS
+# controller's derivative file 34.7 -> 10.6 s of CPU at -O1, its step file 13.9 -> 9.9 s at -O2; the C harness
+# (CPU time at the bench's inputs, best of 5) RNS-C 7.5 -> 6.9 us, OS-C 3.3 -> 3.2 us, the plant's 1 ms step
+# 70 -> 50 us; the same operations in the same order, so the same IEEE values. Stack frames (gcc -fstack-usage,
+# -O1): the Panda RNS-C law 6.8 kB, its forward derivative 36 kB. The embedded export (export_c) keeps its work
+# in the caller-owned work struct (work_in_memory=True), as docs/embedded-c.md describes.
+def codegen_options(model_identifier: str, prefix: str | None = None, work_in_memory: bool = False) -> dict:
     return {"with_header": True, "casadi_real": "double", "casadi_int": "long long int",
             "prefix": prefix or f"{model_identifier}_", "with_mem": False, "with_export": False,
             "cpp": False, "main": False, "mex": False, "indent": 2, "verbose": False,
-            "avoid_stack": True}
+            "avoid_stack": bool(work_in_memory)}
 
 
 class SpecError(ValueError):

@@ -352,7 +352,7 @@ def export_spatial_c(spec: FmuSpec, out_dir, arm: str, kind: str, values, record
     dup = sorted({m for m in macros if macros.count(m) > 1})
     if dup:
         raise ValueError(f"parameter names give the same C macro: {dup}")
-    cg = ca.CodeGenerator(f"{pfx}_casadi.c", codegen_options(pfx))
+    cg = ca.CodeGenerator(f"{pfx}_casadi.c", codegen_options(pfx, work_in_memory=True))   # caller-owned work
     cg.add(f)
     if f0 is not None:
         cg.add(f0)
