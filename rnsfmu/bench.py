@@ -1,10 +1,11 @@
 """``rnsfmu bench``: how fast the laws and the co-simulation run, against the alternatives, in one run.
 
 Rows (each measured in the same process run, medians over repeats, with the spread
-as (max - min) / median of the repeats):
+as (max - min) / median of the repeats; one evaluation timed in the CPU time of the timing thread, ``CLOCK``):
 
 * one evaluation of RNS-C and OS-C and one plant step (1 ms = 10 RK4 substeps), by
-  - ``C harness``: the CasADi-generated C called in a loop from a small C program (-O2),
+  - ``C harness``: the CasADi-generated C (the FMUs' code generation options) called in a loop from a small C
+    program (-O2, the FMUs' level),
   - ``FMU ctypes``: the FMU's fmi2SetReal/fmi2DoStep/fmi2GetReal called through ctypes
     with preallocated arrays (no fmpy layer: the runner's ``ssp.instance.RawCalls``),
   - ``fmpy FMU2Slave``: fmpy's setReal, doStep, getReal,
@@ -77,12 +78,12 @@ int main(void) {
 %(res_setup)s
     for (r = 0; r < %(repeats)d; ++r) {
         struct timespec a, b;
-        clock_gettime(CLOCK_MONOTONIC, &a);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &a);
         for (i = 0; i < %(calls)d; ++i) {
             if (%(fname)s(arg, res, iw, w, 0)) return 1;
             sink += out[0];
         }
-        clock_gettime(CLOCK_MONOTONIC, &b);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &b);
         printf("%%.6f\n", ((b.tv_sec - a.tv_sec) * 1e9 + (b.tv_nsec - a.tv_nsec)) / %(calls)d / 1e3);
     }
     printf("out");
@@ -102,28 +103,39 @@ def _stats(samples):
 BUDGET = {"full": 0.25, "quick": 0.02}   # seconds per repeat of a Python-timed row
 
 
+# The one-evaluation rows time the CPU time of the timing thread (time.thread_time, CLOCK_THREAD_CPUTIME_ID in the
+# C programs), not the wall clock: on a shared machine a wall clock also counts the time the thread waited for a
+# core, by which a load of 7 on 2 cores moved rows measured minutes apart by up to 10x (docs/speed.md of 2026-12-22:
+# Pinocchio's ABA 27.3 us against 2.6 us idle), so their ratios said nothing. CPU time still feels a loaded
+# machine's shared caches, a few percent.
+CLOCK = "CPU time of the timing thread"
+
+
 def _timeit(fn, calls, repeats, budget=None):
-    """Microseconds per call, one number per repeat; ``calls`` is cut so that a repeat lasts about ``budget`` s."""
+    """Microseconds per call (CPU time of this thread), one number per repeat; ``calls`` is cut so that a repeat
+    lasts about ``budget`` s."""
     budget = BUDGET["quick" if repeats < 5 else "full"] if budget is None else budget
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     fn()
-    one = time.perf_counter() - t0
+    one = time.thread_time() - t0
     calls = max(3, min(calls, int(budget / max(one, 1e-9))))
     out = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for _ in range(calls):
             fn()
-        out.append((time.perf_counter() - t0) / calls * 1e6)
+        out.append((time.thread_time() - t0) / calls * 1e6)
     return out
 
 
 def c_harness(function: ca.Function, inputs: list, calls: int, repeats: int, workdir: Path, opt: str = "-O2"):
-    """Microseconds per call of ``function``'s generated C compiled at ``opt`` (list per repeat) and its first
-    output."""
+    """Microseconds per call (CPU time) of ``function``'s generated C compiled at ``opt`` (list per repeat) and its
+    first output. The C is generated with the FMUs' own options (``codegen.codegen_options``: the same code an FMU
+    of ``function`` runs)."""
+    from .fmu.codegen import codegen_options
     workdir.mkdir(parents=True, exist_ok=True)
     name = function.name()
-    cg = ca.CodeGenerator(f"{name}_gen.c", {"with_header": True, "casadi_int": "long long int"})
+    cg = ca.CodeGenerator(f"{name}_gen.c", codegen_options(name))
     cg.add(function)
     cg.generate(str(workdir) + "/")
     flat, arg_setup, offset = [], [], 0
@@ -381,11 +393,11 @@ int main(int argc, char** argv) {
     volatile double sink = 0.0;
     for (int r = 0; r < repeats; ++r) {
         timespec a, b, c;
-        clock_gettime(CLOCK_MONOTONIC, &a);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &a);
         for (int i = 0; i < calls; ++i) { aba(m, d, q, v, tau); sink += d.ddq[0]; }
-        clock_gettime(CLOCK_MONOTONIC, &b);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &b);
         for (int i = 0; i < calls; ++i) { crba(m, d, q); sink += d.M(0, 0); }
-        clock_gettime(CLOCK_MONOTONIC, &c);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c);
         std::printf("%%.6f %%.6f\n", us(a, b, calls), us(b, c, calls));
     }
     aba(m, d, q, v, tau);
@@ -613,7 +625,7 @@ def run_bench(quick=False, json_path=None, engines=None, fmu_dir=None, out=sys.s
     result = {"machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(),
                           "platform": platform.platform(), "casadi": ca.__version__,
                           "load_at_start": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
-                          "date": time.strftime("%Y-%m-%d")}, "laws": {}}
+                          "date": time.strftime("%Y-%m-%d"), "clock": CLOCK}, "laws": {}}
     try:
         for kind in ("rns", "os"):
             result["laws"][f"{kind.upper()}-C law"] = _law_rows(kind, fmus, calls, repeats, work)
@@ -655,8 +667,10 @@ def _study_lines(w, rows):
 
 def print_table(result, out=sys.stdout):
     w = out.write
-    w(f"machine: {result['machine']['platform']}, {result['machine']['cpu_count']} cores, "
-      f"Python {result['machine']['python']}, CasADi {result['machine']['casadi']}\n\n")
+    m = result["machine"]
+    load = f", load average {m['load_at_start']:.2f} at the start" if m.get("load_at_start") is not None else ""
+    w(f"machine: {m['platform']}, {m['cpu_count']} cores, Python {m['python']}, CasADi {m['casadi']}{load}"
+      f"{'; one evaluation: ' + m['clock'] if m.get('clock') else ''}\n\n")
     w(f"{'one evaluation':<22}{'route':<18}{'us/call':>10}{'spread':>9}{'x C':>9}\n")
     for row, routes in result["laws"].items():
         base = _stats(routes["C harness"])[0]
@@ -786,6 +800,11 @@ def _us(x: float) -> str:
     return f"{x:.3g} us" if x < 1000 else f"{x / 1000:.3g} ms"
 
 
+def _clock_text(machine: dict) -> str:
+    """How the run timed one evaluation (a JSON of before the CPU clocks has no ``clock``: the wall clock)."""
+    return f", one evaluation in the {machine['clock']}" if machine.get("clock") else ""
+
+
 def speed_markdown(result: dict, build: dict | None = None) -> str:
     """docs/speed.md from ``rnsfmu bench --json`` (and ``rnsfmu bench --build --json``'s "build"): the tables of the
     one run, medians with the ratios the text compares (``python -m rnsfmu.bench bench.json [build.json]``)."""
@@ -795,7 +814,8 @@ def speed_markdown(result: dict, build: dict | None = None) -> str:
     lines = ["# Speed", "",
              f"`rnsfmu bench --json bench.json` ({m.get('date', 'date not recorded')}; {m['platform']}, "
              f"{m['cpu_count']} cores{load_text}; Python {m['python']}, CasADi {m['casadi']}). Every row is measured "
-             "in the same run, the median over the repeats; the ratios within the run are what to compare (a shared "
+             f"in the same run, the median over the repeats{_clock_text(m)}; the ratios within the run are what to "
+             "compare (a shared "
              "machine moves every row by tens of percent from run to run). This page is generated from the JSON by "
              "`python -m rnsfmu.bench bench.json [build.json] > docs/speed.md`."]
     if load is not None and load > m["cpu_count"]:
