@@ -84,6 +84,7 @@ from ..plant.algebra import force_to_parent
 from ..plant.recursive import RecursiveArm, dM_Al_T_times, rns_terms
 from ..plant.parameters import Parameter, override
 from .kinds import KINDS, check_kind
+from .staging import select, stage
 from .linalg import (back_substitute, blkdiag2, chol_solve, chol_solve_fast, cholesky, cond_spd_trig,
                      damped_right_inverse, damping_spd, gram, householder_qr, pinv_wide, qr_solve, qr_solve_vec,
                      trace_scale, tri_solve)
@@ -155,6 +156,8 @@ class SpatialController:
                 ca.SX.sym("c", len(self.params)), ca.SX.sym("p", self.arm.np)]
 
     def function(self) -> ca.Function:
+        if self.kind == "rns" and not self.expanded:
+            return self._rns_function()                       # an MX graph whose branches are conditional calls
         args = self.symbols()
         th, thd, w_meas, V_dot_ref, w_ref, base_wrench, c, p = args
         suffix = "_expanded" if self.expanded else ""
@@ -186,7 +189,9 @@ class SpatialController:
             if posture_acc is not None:
                 raise DescriptionError("the expanded RNS-C has no posture term")
             return (*self._rns_expanded(th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p), ca.SX(0))
-        return self._rns(th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p, posture_acc)
+        law = self._rns_function(posture=posture_acc is not None)   # SX arguments: its branches as SX if_else
+        args = [th, thd, w_meas, V_dot_ref, w_ref, base_wrench, c, p] + ([posture_acc] if posture_acc is not None else [])
+        return tuple(law(*args))
 
     # ----------------------------------------------------------------- OS-C (recursive dynamics)
     def _os(self, th, thd, w_ref, V_dot_ref, cp, p, gravity_weight=None, posture_acc=None):
@@ -221,16 +226,27 @@ class SpatialController:
         return tau, cond, 0.5 * ca.dot(thd, Mqd), ca.SX.zeros(6), factor
 
     # ----------------------------------------------------------------- RNS-C (recursive dynamics)
-    def _rns(self, th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p, posture_acc=None):
-        """The law of ``_rns_expanded`` with the terms of plant.recursive.rns_terms and the same algebra,
-        rearranged to act on vectors: G x for x = (J G)^-1 r is B (J B)^-1 r with G = B C (C invertible:
-        B = Q for M_Al^+ = Q R^-T, B = M_l^-1 M_Al^T for (24)); tau0 + Gamma F = M_Al^T V + M_l (G (r0 + T F)
-        + theta_dd_n) + c_l + g_l - J_B^T F; K = T F_crba (m0-free); M^-1 through L L^T = M."""
-        rec, n = self.rec, self.arm.n
+    # The law as an MX graph of SX pieces (controller/staging.py): the core (the model terms, the singularity
+    # measure, M_Al's QR, (21)) always runs; the parameter options (fb_mode, dyn_consistent) and the damped inverses
+    # are conditional calls, so the branches that are off cost nothing (issue 21 item 1). Each piece performs the
+    # operations of the one-graph law on the same values. The damped (M_Al^+)^T theta_dot of (21) stays in the core
+    # with its undamped side: the recursion of (21) after it needs the pose. The algebra: the law of _rns_expanded
+    # with the terms of plant.recursive.rns_terms, rearranged to act on vectors: G x for x = (J G)^-1 r is
+    # B (J B)^-1 r with G = B C (C invertible: B = Q for M_Al^+ = Q R^-T, B = M_l^-1 M_Al^T for (24)); tau0 + Gamma F
+    # = M_Al^T V + M_l (G (r0 + T F) + theta_dd_n) + c_l + g_l - J_B^T F; K = T F_crba (m0-free); M^-1 through
+    # L L^T = M. Measured (rnsfmu bench's C harness, CPU time): the Panda's law 7.1 -> 6.3 us, its FMU's output
+    # 6.6-7.3 -> 6.1-6.3 us, the same outputs to the last bit at the bench's inputs.
+    CORE = ("M_A", "M_Al", "M_l", "J", "M", "b_N", "K", "R", "p_ee", "CG_A", "cg_l", "J_B", "Jdot_qd", "V_A_dot_ref",
+            "F_A_ref", "F_A_meas", "L", "YJ", "Q", "Rq", "thdd_RL", "v_null", "F_given", "TF", "r0", "dF", "lam2_A",
+            "cond", "ke", "factor", "k_rl", "dmax", "dyn", "active", "cons")
+
+    def _rns_core(self, th, thd, w_meas, V_dot_ref, w_ref, base_wrench, cp, p, posture_acc=None) -> dict:
+        """The values of ``CORE`` (SX): the law up to its branches."""
+        rec = self.rec
         lay = self.arm.layout.index
         m0 = p[lay["base.mass"]] * (1 - cp["tilde_without_base"])
         t = rns_terms(rec, th, thd, p, base_mass=m0)
-        M_A, M_Al, M_l, J, M, b_N, K = t["M_A"], t["M_Al"], t["M_l"], t["J"], t["M_N"], t["b_N"], t["K"]
+        M_Al, M = t["M_Al"], t["M_N"]
         R, p_ee = t["R_ee"], t["p_ee"]
         V_A = t["V_A"]
         RT = R.T
@@ -240,41 +256,19 @@ class SpatialController:
 
         V_A_dot_ref = to_A(V_dot_ref) - ca.vertcat(ca.cross(V_A[3:6], V_A[0:3]), ca.SX.zeros(3))
         F_A_ref, F_A_meas = to_A(w_ref), to_A(w_meas)
-        dyn = cp["dyn_consistent"] > 0.5
-
         L = cholesky(M)
-        YJ = tri_solve(L, J.T)
+        YJ = tri_solve(L, t["J"].T)
         cond, factor, _ = damping(gram(YJ), cp)               # J M^-1 J^T in frame A: the singularity measure
         active = factor > 0
         AAt = M_Al @ M_Al.T
         lam2_A = cp["damping.max"] * factor * trace_scale(AAt)   # relative to M_Al M_Al^T's scale
-
         Q, Rq = householder_qr(M_Al.T)                        # M_Al^+ = Q Rq^-T, I - M_Al^+ M_Al = I - Q Q^T
-        Y = chol_solve_fast(M_l, M_Al.T)                           # M_l^-1 M_Al^T; (24) = Y W^-1, W = M_Al Y
-        W = M_Al @ Y
-        W = 0.5 * (W + W.T)
-        W_d = W + cp["damping.max"] * factor * trace_scale(W) * ca.DM.eye(6)
-
-        def pinv_apply(v):                                    # M_Al^+ v, damped near singularities
-            return ca.if_else(active, damped_right_inverse(M_Al, v, lam2_A), Q @ back_substitute(Rq, v, transpose=True))
-
-        def G_apply(v):                                       # G v
-            return ca.if_else(dyn, Y @ chol_solve_fast(W_d, v), pinv_apply(v))
-
-        def P_pinv(v):
-            return v - Q @ (Q.T @ v)
-
-        def P_null(v):
-            return ca.if_else(dyn, v - Y @ chol_solve_fast(W_d, M_Al @ v), P_pinv(v))
-
         # (M_Al^+)^T thd = Rq^-1 Q^T thd (damped: (M_Al M_Al^T + lam2 I)^-1 M_Al thd)
         y = ca.if_else(active, chol_solve_fast(AAt + lam2_A * ca.DM.eye(6), M_Al @ thd), back_substitute(Rq, Q.T @ thd))
-        thdd_RL = P_pinv(dM_Al_T_times(rec, t, thd, y))       # (dM_Al/dt)^T y without differentiating the graph
+        thdd_RL = _p_pinv(Q, dM_Al_T_times(rec, t, thd, y))    # (dM_Al/dt)^T y without differentiating the graph
         v_null = -cp["k_null"] * thd                                          # (23)
         if posture_acc is not None:                                           # + the posture PD's stiffness
             v_null = v_null + posture_acc
-        thdd_n = P_null(v_null) + cp["k_rl"] * thdd_RL                        # (23) + (21)
-
         # delayed / zero F_B: (33) as written
         g = t["par"]["gravity"]
         c0 = t["par"]["base_com"]
@@ -282,29 +276,60 @@ class SpatialController:
         mode = cp["fb_mode"]
         F_given = ca.if_else(mode < 1.5, F_del, ca.SX.zeros(6))
         TF = ca.vertcat(RT @ F_given[0:3], RT @ (F_given[3:6] - ca.cross(p_ee, F_given[0:3])))   # T F_given
-        r0 = F_A_ref - M_A @ V_A_dot_ref - t["CG_A"]
-        S = -t["J_B"]
-        tau_given = (M_Al.T @ V_A_dot_ref + M_l @ (G_apply(r0 + TF) + thdd_n) + t["cg_l"] + S.T @ F_given)
+        r0 = F_A_ref - t["M_A"] @ V_A_dot_ref - t["CG_A"]
+        return {"M_A": t["M_A"], "M_Al": M_Al, "M_l": t["M_l"], "J": t["J"], "M": M, "b_N": t["b_N"], "K": t["K"],
+                "R": R, "p_ee": p_ee, "CG_A": t["CG_A"], "cg_l": t["cg_l"], "J_B": t["J_B"], "Jdot_qd": t["Jdot_qd"],
+                "V_A_dot_ref": V_A_dot_ref, "F_A_ref": F_A_ref, "F_A_meas": F_A_meas, "L": L, "YJ": YJ, "Q": Q,
+                "Rq": Rq, "thdd_RL": thdd_RL, "v_null": v_null, "F_given": F_given, "TF": TF, "r0": r0,
+                "dF": F_A_meas - F_A_ref, "lam2_A": lam2_A, "cond": cond, "ke": 0.5 * ca.dot(thd, M @ thd),
+                "factor": factor, "k_rl": cp["k_rl"], "dmax": cp["damping.max"], "dyn": cp["dyn_consistent"] > 0.5,
+                "active": active, "cons": mode < 0.5}
 
-        # consistent F_B (docstring of the module)
-        dF = F_A_meas - F_A_ref
-        YK = tri_solve(L, K.T)
-        D = M_A - gram(YK)
-        yJ = YJ @ dF
-        d = chol_solve_fast(0.5 * (D + D.T), dF - YK.T @ yJ)
-        e = tri_solve(L, yJ - YK @ d, transpose=True)
-        B = ca.if_else(dyn, Y, Q)
-        JB, rhs = J @ B, V_A_dot_ref - t["Jdot_qd"] - J @ thdd_n + d
-        JBt = JB @ JB.T
-        x_d = damped_right_inverse(JB, rhs, cp["damping.max"] * factor * trace_scale(JBt))
-        x = ca.if_else(active, x_d, qr_solve_vec(JB, rhs))
-        thdd_d = thdd_n + B @ x
-        FA = M_A @ V_A_dot_ref + M_Al @ thdd_d + t["CG_A"] - F_A_ref
-        F_cons = ca.vertcat(*force_to_parent(R, p_ee, (FA[0:3], FA[3:6])))      # T^-1 FA
-        tau_cons = M @ (thdd_d + e) + b_N - J.T @ F_A_meas
-        F_B = ca.if_else(mode < 0.5, F_cons, F_given)
-        tau = ca.if_else(mode < 0.5, tau_cons, tau_given)
-        return tau, cond, 0.5 * ca.dot(thd, M @ thd), F_B, factor
+    def _rns_tail(self, k: dict):
+        """(tau, F_B) of RNS-C from the core's values ``k`` (MX): (32)-(33) through the branches of the options."""
+        dyn = k["dyn"]
+        # (24): Y = M_l^-1 M_Al^T, W = M_Al Y (damped near singularities), only with dyn_consistent
+        Y, W_d = select("rns_dyn_inverse", dyn, _dyn_inverse, _no_dyn_inverse, M_l=k["M_l"], M_Al=k["M_Al"],
+                        factor=k["factor"], dmax=k["dmax"])
+        thdd_n, = select("rns_null", dyn, _null_dyn, _null_pinv, v=k["v_null"], Y=Y, W_d=W_d, M_Al=k["M_Al"],
+                         Q=k["Q"], k_rl=k["k_rl"], thdd_RL=k["thdd_RL"])                    # (23) + (21)
+        B = ca.if_else(dyn, Y, k["Q"])
+        both = dict(k, Y=Y, W_d=W_d, thdd_n=thdd_n, B=B)
+        for key in ("cons", "cond", "ke"):
+            both.pop(key)
+        return select("rns_fb_mode", k["cons"], _consistent, _given, sx=False, **both)
+
+    def _rns_outputs(self, k: dict):
+        tau, F_B = self._rns_tail(k)
+        return tau, k["cond"], k["ke"], F_B, k["factor"]
+
+    def rns_graph(self, outer: dict, make) -> tuple:
+        """RNS-C as an MX graph of the MX values ``outer`` ({name: MX}): ``make(**SX symbols of outer)`` gives the
+        law's inputs ({"th", "thd", "w_meas", "V_dot_ref", "w_ref", "base_wrench", "c", "p", "posture_acc"}, the
+        law's own c) and a tuple of extra SX expressions, computed in the core (sharing its subexpressions);
+        returns (tau, cond_mobility, kinetic_energy, F_B, damping_factor, *extras)."""
+        def core(**sx):
+            law_in, extras = make(**sx)
+            c = law_in.pop("c")
+            cp = {name: c[i] for i, name in enumerate(self.names)}
+            vals = self._rns_core(cp=cp, **law_in)
+            return tuple(vals[name] for name in self.CORE) + tuple(extras)
+        outs = stage(f"{self.kind}_spatial_core", core, **outer)
+        k = dict(zip(self.CORE, outs))
+        return self._rns_outputs(k) + tuple(outs[len(self.CORE):])
+
+    def _rns_function(self, posture: bool = False) -> ca.Function:
+        """The Function of RNS-C (``INPUTS`` [+ posture_acc] -> ``OUTPUTS``) as the MX graph of ``rns_graph``."""
+        names = INPUTS + (["posture_acc"] if posture else [])
+        outer = {name: ca.MX.sym(name, s.sparsity()) for name, s in zip(names, self.symbols() + (
+            [ca.SX.sym("posture_acc", self.arm.n)] if posture else []))}
+
+        def make(**sx):
+            return ({"th": sx["theta"], "thd": sx["theta_dot"], "w_meas": sx["w_meas"], "V_dot_ref": sx["V_dot_ref"],
+                     "w_ref": sx["w_ref"], "base_wrench": sx["base_wrench"], "c": sx["c"], "p": sx["p"],
+                     "posture_acc": sx.get("posture_acc")}, ())
+        outs = self.rns_graph(outer, make)
+        return ca.Function(f"{self.kind}_spatial_controller", list(outer.values()), list(outs), names, OUTPUTS)
 
     # ----------------------------------------------------------------- OS-C (expanded, for comparison)
     def _os_expanded(self, th, thd, w_ref, V_dot_ref, cp, p):
@@ -384,6 +409,97 @@ class SpatialController:
         tau = ca.if_else(mode < 0.5, tau_cons, tau_given)
         cond = cond_spd_trig(J @ Minv_JT)                          # frame A: same eigenvalues as the world's
         return tau, cond, 0.5 * ca.dot(thd, M @ thd), F_B
+
+
+# --------------------------------------------------------------------------- RNS-C's pieces (SX, see _rns_tail)
+
+def _p_pinv(Q, v):
+    """(I - M_Al^+ M_Al) v = v - Q Q^T v."""
+    return v - Q @ (Q.T @ v)
+
+
+def _dyn_inverse(M_l, M_Al, factor, dmax):
+    Y = chol_solve_fast(M_l, M_Al.T)                           # M_l^-1 M_Al^T; (24) = Y W^-1, W = M_Al Y
+    W = M_Al @ Y
+    W = 0.5 * (W + W.T)
+    return Y, W + dmax * factor * trace_scale(W) * ca.DM.eye(6)
+
+
+def _no_dyn_inverse(M_l, M_Al, factor, dmax):
+    return ca.SX.zeros(M_Al.shape[1], M_Al.shape[0]), ca.SX.zeros(M_Al.shape[0], M_Al.shape[0])
+
+
+def _null_dyn(v, Y, W_d, M_Al, Q, k_rl, thdd_RL):                # P_null of (24)
+    return (v - Y @ chol_solve_fast(W_d, M_Al @ v) + k_rl * thdd_RL,)
+
+
+def _null_pinv(v, Y, W_d, M_Al, Q, k_rl, thdd_RL):               # P_null of M_Al^+
+    return (_p_pinv(Q, v) + k_rl * thdd_RL,)
+
+
+def _x_damped(JB, rhs, factor, dmax):
+    JBt = JB @ JB.T
+    return (damped_right_inverse(JB, rhs, dmax * factor * trace_scale(JBt)),)
+
+
+def _x_plain(JB, rhs, factor, dmax):
+    return (qr_solve_vec(JB, rhs),)
+
+
+def _consistent_pre(L, K, M_A, YJ, dF, J, B, V_A_dot_ref, Jdot_qd, thdd_n):
+    """The consistent F_B (the module's docstring): e, and J B x = rhs for the designed acceleration."""
+    YK = tri_solve(L, K.T)
+    D = M_A - gram(YK)
+    yJ = YJ @ dF
+    d = chol_solve_fast(0.5 * (D + D.T), dF - YK.T @ yJ)
+    e = tri_solve(L, yJ - YK @ d, transpose=True)
+    return e, J @ B, V_A_dot_ref - Jdot_qd - J @ thdd_n + d
+
+
+def _consistent_post(thdd_n, B, x, M_A, V_A_dot_ref, M_Al, CG_A, F_A_ref, R, p_ee, M, e, b_N, J, F_A_meas):
+    thdd_d = thdd_n + B @ x
+    FA = M_A @ V_A_dot_ref + M_Al @ thdd_d + CG_A - F_A_ref
+    F_cons = ca.vertcat(*force_to_parent(R, p_ee, (FA[0:3], FA[3:6])))      # T^-1 FA
+    return M @ (thdd_d + e) + b_N - J.T @ F_A_meas, F_cons
+
+
+def _consistent(**k):
+    """fb_mode 0: (tau, F_B) with the consistent F_B (an MX piece: the damped solve is a branch)."""
+    e, JB, rhs = stage("rns_consistent_pre", _consistent_pre, **{n: k[n] for n in (
+        "L", "K", "M_A", "YJ", "dF", "J", "B", "V_A_dot_ref", "Jdot_qd", "thdd_n")})
+    x, = select("rns_consistent_x", k["active"], _x_damped, _x_plain, JB=JB, rhs=rhs, factor=k["factor"],
+                dmax=k["dmax"])
+    return stage("rns_consistent_post", _consistent_post, x=x, e=e, **{n: k[n] for n in (
+        "thdd_n", "B", "M_A", "V_A_dot_ref", "M_Al", "CG_A", "F_A_ref", "R", "p_ee", "M", "b_N", "J", "F_A_meas")})
+
+
+def _g_dyn(v, Y, W_d, M_Al, Q, Rq, lam2_A, active):                  # G v for (24)
+    return stage("rns_g_dyn", lambda v, Y, W_d: (Y @ chol_solve_fast(W_d, v),), v=v, Y=Y, W_d=W_d)
+
+
+def _g_pinv(v, Y, W_d, M_Al, Q, Rq, lam2_A, active):                 # G v = M_Al^+ v, damped near singularities
+    return select("rns_pinv", active, _pinv_damped, _pinv_plain, v=v, M_Al=M_Al, Q=Q, Rq=Rq, lam2_A=lam2_A)
+
+
+def _pinv_damped(v, M_Al, Q, Rq, lam2_A):
+    return (damped_right_inverse(M_Al, v, lam2_A),)
+
+
+def _pinv_plain(v, M_Al, Q, Rq, lam2_A):
+    return (Q @ back_substitute(Rq, v, transpose=True),)
+
+
+def _given_tau(M_Al, V_A_dot_ref, M_l, Gv, thdd_n, cg_l, J_B, F_given):
+    return (M_Al.T @ V_A_dot_ref + M_l @ (Gv + thdd_n) + cg_l + (-J_B).T @ F_given,)
+
+
+def _given(**k):
+    """fb_mode 1, 2: (tau, F_B) of (33) as written with the given F_B (an MX piece: G is a branch)."""
+    Gv, = select("rns_g", k["dyn"], _g_dyn, _g_pinv, sx=False, v=k["r0"] + k["TF"], **{n: k[n] for n in (
+        "Y", "W_d", "M_Al", "Q", "Rq", "lam2_A", "active")})
+    tau, = stage("rns_given_tau", _given_tau, Gv=Gv, **{n: k[n] for n in (
+        "M_Al", "V_A_dot_ref", "M_l", "thdd_n", "cg_l", "J_B", "F_given")})
+    return tau, k["F_given"]
 
 
 def build_spatial_controller(arm: ArmModel, kind: str, expanded: bool = False) -> ca.Function:

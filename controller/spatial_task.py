@@ -54,6 +54,7 @@ from ..plant import ArmModel
 from ..plant.description import ArmDescription, rpy_to_matrix
 from ..plant.parameters import Parameter
 from .spatial import SpatialController, spatial_controller_parameters
+from .staging import select, stage
 
 INPUTS = ["theta", "theta_dot", "f_meas", "p_des", "v_des", "a_des", "f_des", "base_wrench", "c", "p"]
 INPUTS_INTEGRAL = INPUTS + ["z"]
@@ -162,15 +163,16 @@ class SpatialTaskController:
         return ca.Function(f"{self.kind}_integrator_rate", [z, rate, c], [ca.if_else(stop, 0, rate)],
                            ["z", "z_rate", "c"], ["z_dot"])
 
-    def function(self, integral: bool = False) -> ca.Function:
-        """The law's Function (``INPUTS`` -> ``OUTPUTS``); ``integral``: with the integrator state z as a last input
-        and its rate z_rate as a last output (``INPUTS_INTEGRAL``, ``OUTPUTS_INTEGRAL``). Without, z = 0."""
+    def _symbols(self):
         n, arm = self.arm.n, self.arm
-        th, thd = ca.SX.sym("theta", n), ca.SX.sym("theta_dot", n)
-        f_meas, f_des = ca.SX.sym("f_meas"), ca.SX.sym("f_des")
-        p_des, v_des, a_des = ca.SX.sym("p_des", 3), ca.SX.sym("v_des", 3), ca.SX.sym("a_des", 3)
-        base_wrench = ca.SX.sym("base_wrench", 6)
-        c, p = ca.SX.sym("c", len(self.params)), ca.SX.sym("p", arm.np)
+        return {"theta": ca.SX.sym("theta", n), "theta_dot": ca.SX.sym("theta_dot", n), "f_meas": ca.SX.sym("f_meas"),
+                "p_des": ca.SX.sym("p_des", 3), "v_des": ca.SX.sym("v_des", 3), "a_des": ca.SX.sym("a_des", 3),
+                "f_des": ca.SX.sym("f_des"), "base_wrench": ca.SX.sym("base_wrench", 6),
+                "c": ca.SX.sym("c", len(self.params)), "p": ca.SX.sym("p", arm.np), "z": ca.SX.sym("z", NZ)}
+
+    def _task(self, theta, theta_dot, f_meas, p_des, v_des, a_des, f_des, base_wrench, c, p, z, integral):
+        """The task's references, the law's inputs and the task's outputs (a dict), as expressions of the inputs."""
+        n, th, thd = self.arm.n, theta, theta_dot
         cp = {name: c[i] for i, name in enumerate(self.names)}
         nt = len(self.task_params)
         rec = self.law.rec                       # the law's own recursive kinematics (cse merges the two)
@@ -186,7 +188,7 @@ class SpatialTaskController:
         e_R = orientation_error(R, R0)
         alpha_ref = -cp["kd_rot"] * omega - cp["kp_rot"] * e_R
         f_ref = f_des + cp["kf"] * (f_des - f_meas)
-        z = ca.SX.sym("z", NZ)
+        z_rate = None
         if integral:                             # + 0 * z with the gains 0: the sums unchanged bit for bit
             zmax = self._z_max(cp)
             zc = ca.fmin(ca.fmax(z, -zmax), zmax)
@@ -199,19 +201,76 @@ class SpatialTaskController:
         w_ref = ca.vertcat(f_ref * nrm, ca.SX.zeros(3))
         w_meas = ca.vertcat(f_meas * nrm, ca.SX.zeros(3))
         q_post = ca.vertcat(*[cp[f"q_posture[{k}]"] for k in range(1, n + 1)])
+        return {"cp": cp, "pose": pose, "law_c": c[nt:], "z_rate": z_rate,
+                "law": {"th": th, "thd": thd, "w_meas": w_meas, "V_dot_ref": ca.vertcat(a_ref, alpha_ref), "w_ref": w_ref,
+                        "base_wrench": base_wrench, "p": p, "posture_acc": cp["kp_posture"] * (q_post - th)},
+                "errors": [ca.norm_2(P_t @ (p_des - pos)), ca.norm_2(e_R), f_des - f_meas]}
+
+    def _tau_max(self, cp):
+        return ca.vertcat(*[cp[f"tau_max[{k}]"] for k in range(1, self.arm.n + 1)])
+
+    def function(self, integral: bool = False) -> ca.Function:
+        """The law's Function (``INPUTS`` -> ``OUTPUTS``); ``integral``: with the integrator state z as a last input
+        and its rate z_rate as a last output (``INPUTS_INTEGRAL``, ``OUTPUTS_INTEGRAL``). Without, z = 0. OS-C: one
+        SX graph; RNS-C: an MX graph whose branches are conditional calls (``SpatialController.rns_graph``): the
+        task and the law's core one SX piece, then the law's branches, the FCI compensation (only when on) and the
+        saturation."""
+        if self.kind == "rns":
+            return self._rns_function(integral)
+        sx = self._symbols()
+        z = sx.pop("z")
+        task = self._task(**sx, z=z, integral=integral)
+        cp, pose, law_in = task["cp"], task["pose"], task["law"]
+        th, p, n = sx["theta"], sx["p"], self.arm.n
+        rec = self.law.rec
         tau_cmd, cond, ke, F_B, damp = self.law.expressions(
-            th, thd, w_meas, ca.vertcat(a_ref, alpha_ref), w_ref, base_wrench, c[nt:], p,
-            gravity_weight=cp["gravity_joint_space"], posture_acc=cp["kp_posture"] * (q_post - th))
+            th, sx["theta_dot"], law_in["w_meas"], law_in["V_dot_ref"], law_in["w_ref"], sx["base_wrench"],
+            task["law_c"], p, gravity_weight=cp["gravity_joint_space"], posture_acc=law_in["posture_acc"])
         g_model = rec.rnea_pass(th, ca.SX.zeros(n), None, rec.unpack(p), pose)[0]     # the model's g(q)
         tau_cmd = ca.if_else(cp["fci_gravity"] > 0.5, tau_cmd - g_model, tau_cmd)
-        tau_max = ca.vertcat(*[cp[f"tau_max[{k}]"] for k in range(1, n + 1)])
-        sat = cp["saturate"] > 0.5
-        tau = ca.if_else(sat, ca.fmin(ca.fmax(tau_cmd, -tau_max), tau_max), tau_cmd)
-        clipped = ca.if_else(sat, ca.mmax(ca.fabs(tau_cmd) - tau_max) > 0, 0)
-        ins = [th, thd, f_meas, p_des, v_des, a_des, f_des, base_wrench, c, p]
-        outs = [tau, clipped, damp > 0, damp, cond, ke, ca.norm_2(P_t @ (p_des - pos)), ca.norm_2(e_R),
-                f_des - f_meas, F_B]
+        tau, clipped = _saturate(tau_cmd, self._tau_max(cp), cp["saturate"])
+        ins = [sx[k] for k in ("theta", "theta_dot", "f_meas", "p_des", "v_des", "a_des", "f_des", "base_wrench",
+                               "c", "p")]
+        outs = [tau, clipped, damp > 0, damp, cond, ke, *task["errors"], F_B]
         if integral:
-            return ca.Function(f"{self.kind}_task_controller_integral", ins + [z], outs + [z_rate],
+            return ca.Function(f"{self.kind}_task_controller_integral", ins + [z], outs + [task["z_rate"]],
                                INPUTS_INTEGRAL, OUTPUTS_INTEGRAL, {"cse": True})
         return ca.Function(f"{self.kind}_task_controller", ins, outs, INPUTS, OUTPUTS, {"cse": True})
+
+    def _rns_function(self, integral: bool) -> ca.Function:
+        names = INPUTS_INTEGRAL if integral else INPUTS
+        sx = self._symbols()
+        outer = {k: ca.MX.sym(k, sx[k].sparsity()) for k in ([*sx][:-1] + (["z"] if integral else []))}
+        n, rec = self.arm.n, self.law.rec
+
+        def make(**s):
+            z = s.pop("z", ca.SX.sym("z", NZ))
+            task = self._task(**s, z=z, integral=integral)
+            cp = task["cp"]
+            extras = [*task["errors"], cp["fci_gravity"] > 0.5, self._tau_max(cp), cp["saturate"]]
+            return dict(task["law"], c=task["law_c"]), tuple(extras + ([task["z_rate"]] if integral else []))
+        tau_cmd, cond, ke, F_B, damp, pos_err, rot_err, f_err, fci, tau_max, sat, *rate = self.law.rns_graph(outer, make)
+
+        def with_g(tau, th, p):                                                       # minus the model's g(q)
+            par = rec.unpack(p)
+            return (tau - rec.rnea_pass(th, ca.SX.zeros(n), None, par, rec.pose(th, par))[0],)
+        tau_cmd, = select("task_fci", fci, with_g, lambda tau, th, p: (tau,), tau=tau_cmd, th=outer["theta"],
+                          p=outer["p"])
+        tau, clipped = stage("task_saturation", _saturate, tau_cmd=tau_cmd, tau_max=tau_max, on=sat)
+        outs = [tau, clipped, damp > 0, damp, cond, ke, pos_err, rot_err, f_err, F_B] + rate
+        name = f"{self.kind}_task_controller" + ("_integral" if integral else "")
+        return ca.Function(name, list(outer.values()), outs, names, OUTPUTS_INTEGRAL if integral else OUTPUTS)
+
+    def rate_function(self) -> ca.Function:
+        """(``INPUTS_INTEGRAL``) -> z_rate as one SX graph: what the integrators' step needs of ``function(True)``."""
+        sx = self._symbols()
+        task = self._task(**sx, integral=True)
+        return ca.Function(f"{self.kind}_task_rate", list(sx.values()), [task["z_rate"]], INPUTS_INTEGRAL, ["z_rate"],
+                           {"cse": True})
+
+
+def _saturate(tau_cmd, tau_max, on):
+    """(tau, clipped): each tau_i clipped to +-tau_max_i when ``on`` > 0.5; clipped 1 when a command was."""
+    sat = on > 0.5
+    return (ca.if_else(sat, ca.fmin(ca.fmax(tau_cmd, -tau_max), tau_max), tau_cmd),
+            ca.if_else(sat, ca.mmax(ca.fabs(tau_cmd) - tau_max) > 0, 0))

@@ -146,13 +146,14 @@ def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: s
                                               + [f"orientation error e_R, world {a}" for a in XYZ]
                                               + ["normal force error"])])
     nc = len(ctrl.params)
-    u, p, t = ca.SX.sym("u", len(inputs)), ca.SX.sym("p", len(params)), ca.SX.sym("t")
-    x, h = ca.SX.sym("x", NZ), ca.SX.sym("h")
+    sym = ca.MX if law.is_a("MXFunction") else ca.SX       # RNS-C: an MX graph with conditional branches
+    u, p, t = sym.sym("u", len(inputs)), sym.sym("p", len(params)), sym.sym("t")
+    x, h = sym.sym("x", NZ), sym.sym("h")
     i = 2 * n
     args = [u[:n], u[n:i], u[i], u[i + 1:i + 4], u[i + 4:i + 7], u[i + 7:i + 10], u[i + 10], u[i + 11:i + 17],
             p[:nc], p[nc:], x]
     outs = law(*args)
-    rate = outs[-1]
+    rate = ctrl.rate_function()(*args)       # the integrators' rate alone (the step does not run the law)
     y = ca.vertcat(*outs[:-1], x)
     init = ca.Function(f"{kind}_init", [p], [ca.DM.zeros(NZ)], ["p"], ["x0"])
     step = ca.Function(f"{kind}_step", [x, u, p, t, h], [ctrl.integrator_step()(x, rate, h, p[:nc])],

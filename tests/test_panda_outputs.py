@@ -1,10 +1,11 @@
 """The Panda's laws and plant compute what they computed before issue 21's speed work (items 1-2): every FMU's own
-CasADi functions (init, output, step; the derivative and the update of Model Exchange) and the bare laws and the plant
-step of ``rnsfmu bench`` give the values recorded in tests/data/panda_before_issue21.json within 1e-12 of each
-output's scale, on every branch of the laws (fb_mode 0/1/2, the dynamically consistent inverse on and off, the damped
-inverses on and off, the deploy options) and of the plant (friction, joint stops, saturation, payload, the FCI
-compensation, in and out of contact). Fast: nothing is compiled; tests/test_build_identity.py checks the FMUs built
-from these functions through whole runs of panda-rns and panda-os (slow).
+CasADi functions (init, output, step; the derivative and the update of Model Exchange; the controllers' directional
+derivatives) and the bare laws and the plant step of ``rnsfmu bench`` give the values recorded in
+tests/data/panda_before_issue21.json within 1e-12 of each output's scale, on every branch of the laws (fb_mode 0/1/2,
+the dynamically consistent inverse on and off, the damped inverses on and off, the deploy options) and of the plant
+(friction, joint stops, saturation, payload, the FCI compensation, in and out of contact). Fast: nothing is compiled;
+tests/test_build_identity.py checks the FMUs built from these functions through whole runs of panda-rns and panda-os
+(slow).
 
 The reference was written by the code before the speed work: ``python tests/test_panda_outputs.py --write``. A
 deliberate change of a law or the plant changes these values: write the reference again with the code before that
@@ -27,6 +28,7 @@ BRANCHES = [dict(fb_mode=m, dyn_consistent=d, **{"damping.threshold": th})
 DEPLOY = dict(kp_posture=20.0, ki=5.0, ki_rot=5.0, ki_f=1.0, saturate=1.0, gravity_joint_space=0.0, **{"tau_max[2]": 1.0})
 CONTROLLER_SETS = ([dict(k_null=1.0, k_rl=1.0, **b) for b in BRANCHES]
                    + [dict(DEPLOY, k_null=2.0, fb_mode=1), dict(DEPLOY, tilde_without_base=1, fci_gravity=1)])
+LAW_SETS = [dict(k_null=1.0, k_rl=1.0, **b) for b in BRANCHES] + [dict(tilde_without_base=1, k_null=0.5, fb_mode=1)]
 PLANT_SETS = [{}, {"surface.point_z": 0.001}, {"surface.point_z": 0.001, "surface.unilateral": 1, "friction.on": 1,
                                                 "friction.viscous": 0.5, "torque_saturation.on": 1,
                                                 "payload.mass": 0.5, "payload.com_z": 0.03, "payload.ixx": 1e-3,
@@ -86,13 +88,23 @@ def _cases():
             cases[f"{kind}{i}.step"] = (fns["step"], [x, u, p, 0.0, 1e-3])
             if "deriv" in fns:
                 cases[f"{kind}{i}.deriv"] = (fns["deriv"], [x, u, p, 0.0])
+            du, dp = rng.normal(size=len(u)), 1e-3 * rng.normal(size=len(p))   # fmi2GetDirectionalDerivative
+            cases[f"{kind}{i}.dder"] = (fns["dder"], [x, u, p, 0.0, du, dp])
+            cases[f"{kind}{i}.dder0"] = (fns["dder0"], [x, u, p, 0.0, du, dp])
     from rnsfmu.bench import _panda_state
     from rnsfmu.controller.spatial import example_inputs, panda_law_functions
     from rnsfmu.plant.arms import arm_description
     from rnsfmu.plant.table import TablePlant
+    from rnsfmu.controller.spatial import spatial_controller_vector
     args = example_inputs()
     for kind, fn in panda_law_functions().items():
         cases[f"bench.{kind}"] = (fn, args)
+        for i, over in enumerate(LAW_SETS):               # the bare law on every branch, moved off the bench's state
+            a = list(args)
+            a[0] = a[0] + 0.05 * rng.normal(size=n)
+            a[1] = a[1] + 0.3 * rng.normal(size=n)
+            a[6] = spatial_controller_vector(**over)
+            cases[f"law_{kind}{i}.eval"] = (fn, a)
     _, _, xs, tau, point = _panda_state()
     tp = TablePlant(arm_description("panda"), point=point)
     cases["bench.plant"] = (tp.step_function(1e-4, 10), [xs, tau, tp.values])
