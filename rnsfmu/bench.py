@@ -47,6 +47,7 @@ from .controller.spatial import SpatialController, example_inputs, panda_law_fun
 from .engines import build_fmus, pack, to_table
 from .families.planar.study import simulate
 from .fmu import builder
+from .fmu.codegen import codegen_options
 from .fmu.models import build_all
 from .fmu.spatial_models import build_arm
 from .numpy_laws import PlanarArm, law, plant_step
@@ -132,7 +133,6 @@ def c_harness(function: ca.Function, inputs: list, calls: int, repeats: int, wor
     """Microseconds per call (CPU time) of ``function``'s generated C compiled at ``opt`` (list per repeat) and its
     first output. The C is generated with the FMUs' own options (``codegen.codegen_options``: the same code an FMU
     of ``function`` runs)."""
-    from .fmu.codegen import codegen_options
     workdir.mkdir(parents=True, exist_ok=True)
     name = function.name()
     cg = ca.CodeGenerator(f"{name}_gen.c", codegen_options(name))
