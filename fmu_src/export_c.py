@@ -309,9 +309,10 @@ def spatial_law_function(spec: FmuSpec, prefix: str) -> tuple[ca.Function, ca.Fu
         outs.append(y[k:k + g.size])
         k += g.size
     assert k == y.numel()
+    # cse: an MX law (RNS-C's conditional branches) expands here into one SX graph whose pieces share subexpressions
     f = ca.Function(f"{prefix}_law", syms + [p] + extra_in, outs + extra_out,
                     [g.name for g in gin] + ["params"] + (["x", "h"] if nx else []),
-                    [g.name for g in gout] + (["x_next"] if nx else []))
+                    [g.name for g in gout] + (["x_next"] if nx else []), {"cse": True})
     f0 = ca.Function(f"{prefix}_x0", [p], [ca.densify(spec.init(p))], ["params"], ["x0"]) if nx else None
     return f, f0, gin, gout
 

@@ -129,7 +129,10 @@ def test_laws_equal_expanded(laws, kind, record):
     record(f"{kind.upper()}-C recursive vs expanded ({N_STATES} states, {len(GAINS) if kind == 'rns' else 2} "
            f"option sets)", worst)
     assert max(worst.values()) < TOL, worst
-    assert f[(kind, False)].n_instructions() < 0.6 * f[(kind, True)].n_instructions()
+    # RNS-C is an MX graph of SX pieces (its branches conditional calls): its size is that of the one SX graph
+    size = {e: (f[(kind, e)].expand() if f[(kind, e)].is_a("MXFunction") else f[(kind, e)]).n_instructions()
+            for e in (False, True)}
+    assert size[False] < 0.6 * size[True], size
 
 
 def test_jacobi_round_robin():
