@@ -146,7 +146,8 @@ def test_planar_study_bit_identical(fmu_dir, tmp_path, algorithm, loop):
 
 @pytest.mark.parametrize("algorithm", runner.ALGORITHMS)
 def test_sensor_system_with_run_time_noise_bit_identical(fmu_dir, tmp_path, algorithm, loop):
-    from rnsfmu.families.planar.sensor import build_noisy_ssp
+    from rnsfmu.families.planar.sensor import build_noisy_ssp, build_sensor_fmu
+    build_sensor_fmu(fmu_dir)                       # the sensor FMU is not one of the four the fixture builds
     path = build_noisy_ssp(load_scenario("study1-os"), fmu_dir, tmp_path)
     noise = sspxml.ssv_bytes(sspxml.ParameterSet("noise", [
         sspxml.Parameter("noise.theta_dot_std", "Real", 5e-3), sspxml.Parameter("noise.f_std", "Real", 0.2),

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from rnsfmu.families.planar.sensor import build_noisy_ssp
+from rnsfmu.families.planar.sensor import build_noisy_ssp, build_sensor_fmu
 from rnsfmu.families.planar.system import build_ssp
 from rnsfmu.scenarios import load_scenario
 from rnsfmu.ssp import SSPError, runner
@@ -18,6 +18,7 @@ from rnsfmu.ssp import SSPError, runner
 def archives(fmus, tmp_path_factory):
     d = tmp_path_factory.mktemp("load")
     fmu_dir = Path(next(iter(fmus.values()))).parent
+    build_sensor_fmu(fmu_dir)                       # the noisy system's sensor FMU (not one of the four)
     return {"study1-rns": build_ssp("study1-rns", fmu_dir, d),
             "noisy": build_noisy_ssp(load_scenario("study1-rns"), fmu_dir, d / "noisy")}
 
