@@ -259,13 +259,24 @@ def sym_eig_jacobi(A, sweeps: int = JACOBI_SWEEPS):
     return [a[i][i] for i in range(n)]
 
 
-def cond_spd(A, sweeps: int = JACOBI_SWEEPS):
-    """2-norm condition number of a symmetric positive definite matrix (Jacobi eigenvalues)."""
-    lam = sym_eig_jacobi(A, sweeps)
+def eig_extremes(lam):
+    """(largest, smallest) of the eigenvalues ``lam`` (a list of scalars), by fmax/fmin in list order."""
     hi, lo = lam[0], lam[0]
     for x in lam[1:]:
         hi, lo = ca.fmax(hi, x), ca.fmin(lo, x)
+    return hi, lo
+
+
+def eig_ratio(lam):
+    """Largest over smallest of the eigenvalues ``lam``: the 2-norm condition number of the symmetric positive
+    definite matrix they belong to."""
+    hi, lo = eig_extremes(lam)
     return hi / lo
+
+
+def cond_spd(A, sweeps: int = JACOBI_SWEEPS):
+    """2-norm condition number of a symmetric positive definite matrix (Jacobi eigenvalues)."""
+    return eig_ratio(sym_eig_jacobi(A, sweeps))
 
 
 def sym_eig_jacobi_trig(A, sweeps: int = JACOBI_SWEEPS):
@@ -291,11 +302,7 @@ def sym_eig_jacobi_trig(A, sweeps: int = JACOBI_SWEEPS):
 
 def cond_spd_trig(A, sweeps: int = JACOBI_SWEEPS):
     """2-norm condition number of a symmetric positive definite matrix (Jacobi eigenvalues)."""
-    lam = sym_eig_jacobi_trig(A, sweeps)
-    hi, lo = lam[0], lam[0]
-    for x in lam[1:]:
-        hi, lo = ca.fmax(hi, x), ca.fmin(lo, x)
-    return hi / lo
+    return eig_ratio(sym_eig_jacobi_trig(A, sweeps))
 
 
 def damping_spd(A, threshold, lam_max, sweeps: int = JACOBI_SWEEPS):
@@ -304,10 +311,7 @@ def damping_spd(A, threshold, lam_max, sweeps: int = JACOBI_SWEEPS):
     s = lambda_min / lambda_max (``sweeps`` Jacobi sweeps, ``sym_eig_jacobi``); factor = 1 - (s / threshold)^2
     when s < threshold, else exactly 0; lambda^2 = lam_max * lambda_max * factor (relative to A's largest
     eigenvalue, so unit-free). cond = 1 / s, capped at COND_MAX."""
-    lam = sym_eig_jacobi(A, sweeps)
-    hi, lo = lam[0], lam[0]
-    for x in lam[1:]:
-        hi, lo = ca.fmax(hi, x), ca.fmin(lo, x)
+    hi, lo = eig_extremes(sym_eig_jacobi(A, sweeps))
     ratio = ca.fmax(lo, 0) / ca.fmax(hi, 1e-300)
     eps = threshold
     factor = ca.if_else(ratio < eps, 1 - (ratio / ca.fmax(eps, 1e-300)) ** 2, 0)
