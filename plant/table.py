@@ -47,11 +47,15 @@ import numpy as np
 from .algebra import body_inertia, cross3, dot3, dot6, inertia_add, inertia_times, sym3
 from .description import ArmDescription, DescriptionError
 from .dynamics import ArmModel
+from .graph import split_invariant
 from .parameters import POSITIVE_STIFFNESS, Parameter, ParameterLayout
 from .recursive import RecursiveArm
 from .system import ArmPlant, rk4_step
 
 S_MIN = 1e-12        # m/s, regularises |v_t| at rest
+# The options of the real arm that cost work when on; all off (friction.on exactly 0, the others <= 0.5), ``rk4``
+# runs the ideal arm's dynamics, built with them as constants 0 (TablePlant._rk4).
+SWITCHES = ("friction.on", "fci_gravity", "torque_saturation.on", "joint_friction.on", "joint_stop.on")
 
 
 def table_parameters(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), stiffness=5.0e4, damping=5.0e2,
@@ -371,14 +375,10 @@ class TablePlant(ArmPlant):
             return self._functions
         n = self.n
         x, tau = ca.SX.sym("x", 2 * n), ca.SX.sym("tau", n)
-        q, h = ca.SX.sym("q", self.nq), ca.SX.sym("h")
+        q = ca.SX.sym("q", self.nq)
         ode = ca.Function("table_plant_ode", [x, tau, q], [self.ode(x, tau, q)], ["x", "tau", "q"], ["x_dot"],
                           {"cse": True})
-        # RK4 as an MX graph calling the compact SX ODE four times: the generated C keeps one copy of the
-        # dynamics (about 2x faster than the four copies inlined into one SX function, measured)
-        X, T, Q, H = ca.MX.sym("x", 2 * n), ca.MX.sym("tau", n), ca.MX.sym("q", self.nq), ca.MX.sym("h")
-        rk4 = ca.Function("table_plant_rk4", [X, T, Q, H], [rk4_step(ode, X, T, Q, H)], ["x", "tau", "q", "h"],
-                          ["x_next"])
+        rk4 = self._rk4(ode)
         theta, theta_dot = x[:n], x[n:]
         c, pos, vel, _, base, ke, (_, tau_m, tau_f, tau_s, demand) = self._terms(theta, theta_dot, tau, q)
         stop = ca.vertcat(*[ca.fabs(tau_s[k]) > 0 for k in range(n)])
@@ -393,6 +393,45 @@ class TablePlant(ArmPlant):
         self._functions = {"ode": ode, "rk4": rk4, "outputs": outputs}
         self._functions.update(self._robot_loop_functions(q, rk4, outputs))
         return self._functions
+
+    def _rk4(self, ode: ca.Function) -> ca.Function:
+        """One classical RK4 step of ``ode`` (x, tau, q, h) -> x_next, as an MX graph calling compact SX pieces (the
+        generated C keeps one copy of the dynamics: about 2x faster than four copies inlined into one SX function,
+        measured), in the form that costs least (issue 21) and computes the same numbers:
+
+        * with every option of ``SWITCHES`` off, the dynamics of the ideal arm: ``ode`` built with them as constants
+          0, so friction, joint stops, the FCI compensation and the saturation cost nothing (a conditional call:
+          an ``if`` in the generated C); the same operations on the same values where they are on, since an
+          ``if_else`` on an option that is off added 0 (up to the sign of a zero);
+        * the operations that depend on the parameters alone (the links' spatial inertias, the payload merged into
+          the last link, the unit normal) done once per step, not at each of the four stages
+          (``graph.split_invariant``).
+
+        The expanded dynamics (``dynamics="expanded"``, the first version the bench and the tests compare with)
+        keep the plain RK4 of ``ode``."""
+        n, nq = self.n, self.nq
+        X, T, Q, H = ca.MX.sym("x", 2 * n), ca.MX.sym("tau", n), ca.MX.sym("q", nq), ca.MX.sym("h")
+        if self.dynamics == "expanded":
+            return ca.Function("table_plant_rk4", [X, T, Q, H], [rk4_step(ode, X, T, Q, H)], ["x", "tau", "q", "h"],
+                               ["x_next"])
+        x, tau, q = ca.SX.sym("x", 2 * n), ca.SX.sym("tau", n), ca.SX.sym("q", nq)
+        idx = [self.names.index(s) for s in SWITCHES]
+        q_ideal = ca.vertcat(*[ca.SX(0) if i in idx else q[i] for i in range(nq)])
+        ideal = ca.Function("table_plant_ode_ideal", [x, tau, q], [ode(x, tau, q_ideal)], ["x", "tau", "q"],
+                            ["x_dot"], {"cse": True})
+        steps = []
+        for g in (ode, ideal):
+            pre, main = split_invariant(g, ["q"])
+            D = pre(Q)
+            steps.append(ca.Function(f"{g.name()}_rk4", [X, T, Q, H],
+                                     [rk4_step(lambda x_, u_, q_: main(x_, u_, q_, D), X, T, Q, H)],
+                                     ["x", "tau", "q", "h"], ["x_next"]))
+        off = Q[idx[0]] == 0
+        for i in idx[1:]:
+            off = ca.logic_and(off, Q[i] <= 0.5)
+        switch = ca.Function.conditional("table_plant_rk4_options", [steps[0]], steps[1])
+        return ca.Function("table_plant_rk4", [X, T, Q, H], switch.call([off, X, T, Q, H]), ["x", "tau", "q", "h"],
+                           ["x_next"])
 
     # ----------------------------------------------------------------------------------- the robot's own loop
     @property
