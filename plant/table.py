@@ -476,9 +476,18 @@ class TablePlant(ArmPlant):
         T = ca.if_else(period > 0, period, 1.0)
         later = t_next + (ca.floor((t + h / 2 - t_next) / T) + 1) * T
         ticked = ca.vertcat(g, ca.if_else(sampled > 0.5, later, t + T), 1)
-        tick = ca.Function("table_plant_loop_tick", [r, theta, q, t, h],
-                           [ca.if_else(ca.logic_and(active, due), ticked, r)], ["r", "theta", "q", "t", "h"],
-                           ["r_next"], {"cse": True})
+        ticking = ca.Function("table_plant_loop_tick_on", [r, theta, q, t, h],
+                              [ca.if_else(ca.logic_and(active, due), ticked, r)], ["r", "theta", "q", "t", "h"],
+                              ["r_next"], {"cse": True})
+        # with the robot loop off (no FCI compensation or period 0) r passes unchanged: g_FCI (the pose, 14 sin/cos)
+        # is not computed at every substep (a conditional call; the same r: if_else added the unselected side's 0)
+        R_, Th, Qm, Tt, Hh = (ca.MX.sym(k, v.sparsity()) for k, v in zip("r theta q t h".split(), (r, theta, q, t, h)))
+        passing = ca.Function("table_plant_loop_tick_off", [R_, Th, Qm, Tt, Hh], [R_], ["r", "theta", "q", "t", "h"],
+                              ["r_next"])
+        on = ca.logic_and(Qm[i_fci] > 0.5, Qm[self.names.index("fci_gravity.period")] > 0)
+        tick = ca.Function("table_plant_loop_tick", [R_, Th, Qm, Tt, Hh],
+                           ca.Function.conditional("table_plant_loop_tick_switch", [passing], ticking).call(
+                               [on, R_, Th, Qm, Tt, Hh]), ["r", "theta", "q", "t", "h"], ["r_next"])
         held = ca.logic_and(active, sampled > 0.5)
         q_held = ca.vertcat(q[:i_fci], ca.if_else(held, 0.0, q[i_fci]), q[i_fci + 1:])
         hold = ca.Function("table_plant_loop_torque", [r, tau, q],
