@@ -7,7 +7,8 @@ all components from the previous step's outputs; this runner:
    well-formed and valid against the SSP 1.0 XSDs; every component's FMU is in the archive;
    every connector names a variable of the FMU of the same causality, type and unit; every
    connection joins an output to an input of the same type and unit (unit definitions
-   compared by their SI base-unit signature); every FMU input is connected exactly once;
+   compared by their SI base-unit signature) and carries no transformation (``ssc:LinearTransformation``
+   and the mappings are refused: this runner passes values unchanged); every FMU input is connected exactly once;
    every bound parameter exists in the FMU as a parameter with the same type (and unit);
    the step size is > 0 and divides the stop time;
 2. instantiates each FMU (``fmpy.fmi2.FMU2Slave`` on its extracted binaries, resources and model
@@ -54,6 +55,9 @@ from .instance import FmuInstance, address
 from .sspxml import NS, SSD_NAME, SSPError, where
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
+# the connection transformations of SSP 1.0 (SystemStructureCommon): refused by ``load``
+TRANSFORMATIONS = ("LinearTransformation", "BooleanMappingTransformation", "IntegerMappingTransformation",
+                   "EnumerationMappingTransformation")
 STATUS = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
 REL_TOL = 1e-9
 MAX_STEPS = 2_000_000       # communication steps of one run (one recorded row each)
@@ -369,6 +373,11 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
         loc = where(fname, cel) + f" {a}.{ac} -> {b}.{bc}"
         if a is None or b is None:
             raise SSPError(f"{loc}: connections to the system's own connectors are not supported")
+        for tr in TRANSFORMATIONS:
+            if cel.find(f"ssc:{tr}", NS) is not None:
+                # refused, not ignored: the value that would reach the input is not the one this runner passes
+                raise SSPError(f"{loc}: the connection has an ssc:{tr}; this runner passes values unchanged and "
+                               f"supports no transformation (libcosim does: --engine libcosim)")
         for e, cn, kind in ((a, ac, "output"), (b, bc, "input")):
             if e not in by_name:
                 raise SSPError(f"{loc}: no component {e!r}")

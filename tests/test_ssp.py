@@ -245,6 +245,15 @@ def test_unit_mismatch_on_connector(base, tmp_path):
         run_ssp(bad)
 
 
+def test_connection_transformation_is_refused_not_ignored(base, tmp_path):
+    bad = _ssd_edit(base, tmp_path, lambda s: re.sub(
+        r'(<ssd:Connection startElement="plant" startConnector="f_normal"[^>]*)/>',
+        r'\1><ssc:LinearTransformation factor="2.0" offset="0.5"/></ssd:Connection>', s))
+    with pytest.raises(SSPError, match=r"<Connection> \(line \d+\) plant.f_normal -> controller.f_meas: the "
+                                       r"connection has an ssc:LinearTransformation"):
+        run_ssp(bad)
+
+
 def test_unconnected_input(base, tmp_path):
     bad = _ssd_edit(base, tmp_path, lambda s: re.sub(
         r'\s*<ssd:Connection startElement="plant" startConnector="f_normal"[^>]*/>', "", s))
