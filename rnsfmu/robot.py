@@ -332,10 +332,12 @@ def control_loop(ctrl, torques, law, path, guard, s, duration: float, normal) ->
     return LoopResult(rows[:k], k, late, t, wall, success, float(np.max(lt)), float(np.mean(lt)), error, safety)
 
 
-def replay_law(law, rows: np.ndarray, n: int = 7) -> np.ndarray:
+def replay_law(law, rows: np.ndarray, n: int = 7, period: float | None = None) -> np.ndarray:
     """The torques ``law`` (``FmuLaw`` or ``CLawAdapter``, fresh) gives for the inputs recorded in the loop's
     ``rows`` (``LoopResult.rows`` or the run's CSV: q, dq, f_normal, the references; the base wrench 0), one
-    ``outputs`` + ``step`` per row as in the loop, over the rows the law ran (not the damping stop's)."""
+    ``outputs`` + ``step`` per row as in the loop, over the rows the law ran (not the damping stop's). Each step
+    spans the recorded robot time since the last row (as the loop steps an FMU), or ``period`` when given (as the
+    exported C law advances its state: one period per evaluation, after a late cycle too)."""
     cols = record_columns(n)
     ci = {c: i for i, c in enumerate(cols)}
     rows = np.asarray(rows, dtype=float)
@@ -343,9 +345,12 @@ def replay_law(law, rows: np.ndarray, n: int = 7) -> np.ndarray:
     u = np.zeros(len(input_names(n)))
     out = np.empty((len(ran), n))
     i_ref = ci["p_des_x"]
+    t_law = ran[0, 0] if len(ran) else 0.0
     for k, r in enumerate(ran):
         if k:
-            law.step(ran[k - 1, 0], r[0] - ran[k - 1, 0])
+            h = r[0] - ran[k - 1, 0] if period is None else period
+            law.step(ran[k - 1, 0] if period is None else t_law, h)
+            t_law += h
         u[:n], u[n:2 * n], u[2 * n] = r[1:1 + n], r[1 + n:1 + 2 * n], r[ci["f_normal"]]
         u[2 * n + 1:2 * n + 11] = r[i_ref:i_ref + 10]
         out[k] = law.outputs(u)[:n]

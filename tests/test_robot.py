@@ -344,17 +344,15 @@ def test_c_law_on_franka_sim_gives_the_fmu_laws_torques(tmp_path):
     fmu = robot.controller_fmu(s, build_dir() / "fmus")
     law = robot.FmuLaw(fmu, robot.controller_values(s), 7)
     try:
-        tau_fmu = robot.replay_law(law, rows)
+        # the FMU stepped one period per cycle, as the C law advances its state (after a late cycle too; the loop
+        # steps an FMU over the robot time instead): every cycle compares, however loaded the machine
+        tau_fmu = robot.replay_law(law, rows, period=robot.CYCLE)
     finally:
         law.close()
     ran = np.isfinite(rows[:, record_columns(7).index("tau_cmd[1]")])
     tau_c = rows[ran][:, record_columns(7).index("tau_cmd[1]"):][:, :7]
     assert len(tau_c) == 2001 and np.max(np.abs(tau_c)) > 1.0        # the law ran and did something
-    # up to a late cycle, if any: there the FMU steps its integrators over the robot time, the C law one period
-    late = np.flatnonzero(np.diff(rows[ran][:, 0]) > 1.5 * robot.CYCLE)
-    upto = late[0] + 1 if len(late) else len(tau_c)
-    assert upto > 500
-    assert np.max(np.abs(tau_fmu[:upto] - tau_c[:upto])) < 1e-9, np.max(np.abs(tau_fmu[:upto] - tau_c[:upto]))
+    assert np.max(np.abs(tau_fmu - tau_c)) < 1e-9, np.max(np.abs(tau_fmu - tau_c))
 
 
 @pytest.mark.slow
