@@ -338,6 +338,11 @@ def _panda_rows(calls, repeats, workdir):
     rows["Panda plant step 1 ms"] = row | {"C expanded (old)": t_old,
                                            "CasADi Python": _timeit(lambda: step(x, tau, env),
                                                                     max(calls // 200, 20), repeats)}
+    # what the 1 ms step is made of: 10 substeps x 4 RK4 stages, each one evaluation of the dynamics (here the full
+    # ODE, every option in: the FMU's Model Exchange derivative; its RK4 runs the ideal arm's, cheaper)
+    ode = new.functions()["ode"]
+    rows["Panda plant dynamics"] = harness(ode, [x, tau, env], max(calls // 10, 100),
+                                           np.array(ode(x, tau, env)).ravel(), "panda_plant_ode")
     return rows
 
 
@@ -844,7 +849,9 @@ def speed_markdown(result: dict, build: dict | None = None) -> str:
                          f"Pinocchio {pin['pinocchio']}) for the same arm at the plant row's state: ABA "
                          f"{_us(aba)}, CRBA {_us(crba)} ({crba / aba:.2f}x ABA). Each row's C harness "
                          "(CasADi's generated C called in a loop, -O2 as the FMUs build it) as a multiple of ABA, the "
-                         "target beside it, and the same C at -O1 and -O3:")
+                         "target beside it, and the same C at -O1 and -O3. The plant step is 40 evaluations of "
+                         "the dynamics (10 RK4 substeps of 4 stages; the last row is one, every option in): at 4x ABA "
+                         "each would have to cost 0.1x ABA (Pinocchio's CRBA alone costs 0.25x):")
         lines += ["", "| Panda, one evaluation | C harness -O2 | x ABA | target | -O1 | -O3 | expanded (old) | "
                       "CasADi from Python |", "|---|---|---|---|---|---|---|---|"]
         for row, routes in result["panda"].items():

@@ -886,6 +886,24 @@ def _client(scheduler, workers, log: Path):
                          + f"; the workers' messages: {log}") from None
 
 
+@contextmanager
+def dask_client(workers: int, log: Path):
+    """A Dask Client on a LocalCluster of ``workers`` single-threaded worker processes, started and closed as
+    ``rnsfmu sweep`` does (their messages in ``log``, Dask's own loggers quiet; SweepError when it cannot start):
+    for a study layer that runs many independent runs (``families.spatial.realism``)."""
+    with _quiet_dask():
+        client, cluster = _client(None, workers, log)
+        try:
+            yield client
+        finally:
+            for c in (client, cluster):
+                if c is not None:
+                    try:
+                        c.close(timeout=10)
+                    except Exception:  # noqa: BLE001 - closing a cluster whose workers are gone
+                        pass
+
+
 def _few_files() -> int | None:
     """The soft limit of open files when it is low (< 256), else None."""
     try:

@@ -3,7 +3,6 @@ and the CLI's refusals. The study itself runs by ``rnsfmu report --realism`` (do
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -143,7 +142,6 @@ def test_cli_runs_a_small_study(monkeypatch, tmp_path, capsys):
                 "status": "ok", "noise": 0.0, "seconds": 0.0, "done": 1.0, "finite": 1.0,
                 **{f: 0.0 for f in realism.FIGURES}, "limit_margin": 0.5}
     monkeypatch.setattr(realism, "_runner", lambda args: fake(*args))
-    monkeypatch.setattr(realism, "ProcessPoolExecutor", _InlinePool)
     argv = ["report", "--realism", "--engine", "reference", "--realism-draws", "2", "--realism-laws",
             "panda-os-deploy,panda-rns-deploy", "--realism-conditions", "exact,inertial", "--out", str(tmp_path)]
     assert cli.main(argv) == 0
@@ -154,15 +152,14 @@ def test_cli_runs_a_small_study(monkeypatch, tmp_path, capsys):
     assert cli.main(argv) == 0 and seen == []               # resumed: every run kept
 
 
-class _InlinePool:
-    def __init__(self, max_workers=1):
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def map(self, fn, items):
-        return map(fn, items)
+@pytest.mark.slow
+def test_two_dask_workers_give_the_rows_of_one_process(tmp_path):
+    """--realism-workers 2 runs on a Dask LocalCluster (sweep.dask_client) and gives the rows of the in-process run,
+    in the same order (builds the Panda's deploy FMUs: slow)."""
+    kw = dict(draws=1, seed=19, engine="fmpy", laws=[("OS-C deploy", "panda-os-deploy")], conditions=["exact", "inertial"],
+              say=lambda text: None)
+    one = realism.run_study(tmp_path / "one", workers=1, **kw)
+    two = realism.run_study(tmp_path / "two", workers=2, **kw)
+    assert (tmp_path / "two" / "realism_workers.log").is_file()
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]   # noqa: E731
+    assert len(one) == 2 and strip(one) == strip(two)

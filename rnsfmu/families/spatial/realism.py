@@ -25,7 +25,9 @@ share of the runs that leave a range, and ``done``: the share that meet every po
 <= 0.1 N after 1 s).
 
 Engine: ``reference`` (the CasADi functions in Python; equals the FMU run to 1e-9) or ``fmpy`` (the FMUs through
-each run's .ssp; ~10x faster once the FMUs are built). Runs in parallel over ``workers`` processes.
+each run's .ssp; ~10x faster once the FMUs are built). With ``workers`` > 1 the runs go to a Dask LocalCluster of
+that many processes, as ``rnsfmu sweep``'s (``sweep.dask_client``; the workers' messages in
+``realism_workers.log``); with one, they run in this process.
 """
 from __future__ import annotations
 
@@ -34,7 +36,6 @@ import json
 import math
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -42,6 +43,7 @@ import numpy as np
 
 from ...sampling import UnstableRun
 from ...scenarios import load_scenario
+from ...sweep import dask_client
 from .scenarios import table_plant
 from .study import compute_metrics
 
@@ -186,6 +188,20 @@ def _runner(args):
     return run_one(*args)
 
 
+def _finished(specs, engine: str, workers: int, log: Path):
+    """The rows of ``specs``' runs as they finish: in this process (one worker), else on ``workers`` Dask worker
+    processes."""
+    if workers <= 1:
+        for sp in specs:
+            yield _runner((sp, engine))
+        return
+    from dask.distributed import as_completed
+    with dask_client(workers, log) as client:
+        futures = [client.submit(_runner, (sp, engine), pure=False) for sp in specs]
+        for fut in as_completed(futures):
+            yield fut.result()
+
+
 def run_study(out_dir, draws: int = 20, seed: int = 19, engine: str = "reference", workers: int = 1,
               laws=LAWS, conditions=CONDITIONS, say=print) -> list[dict]:
     """Run the study (resuming: rows already in ``out_dir/realism_runs.csv`` are kept) and write its files."""
@@ -208,12 +224,14 @@ def run_study(out_dir, draws: int = 20, seed: int = 19, engine: str = "reference
         for name in by_arm.values():
             ensure_fmus(load_scenario(name, **SENSOR), build_dir() / "fmus",
                         say=lambda text: say(f"realism: {text}"))
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-        for i, row in enumerate(pool.map(_runner, [(sp, engine) for sp in specs]), start=1):
-            rows.append(row)
-            _write_rows(path, rows)
-            say(f"  [{i}/{len(specs)}] {row['law']} | {row['condition']} | draw {row['draw']}: {row['status']} "
-                f"({row['seconds']:.1f} s)")
+    order = {(sp.law, sp.condition, sp.draw): i for i, sp in enumerate(run_specs(draws, seed, laws, conditions,
+                                                                              engine))}
+    for i, row in enumerate(_finished(specs, engine, workers, out / "realism_workers.log"), start=1):
+        rows.append(row)
+        rows.sort(key=lambda r: order.get((r["law"], r["condition"], r["draw"]), len(order)))  # the specs' order
+        _write_rows(path, rows)
+        say(f"  [{i}/{len(specs)}] {row['law']} | {row['condition']} | draw {row['draw']}: {row['status']} "
+            f"({row['seconds']:.1f} s)")
     table = format_table(rows)
     (out / "realism_table.md").write_text(table + "\n")
     (out / "realism_summary.json").write_text(json.dumps(summary(rows), indent=1))
@@ -309,7 +327,7 @@ def format_table(rows: list[dict]) -> str:
 def add_arguments(p) -> None:
     p.add_argument("--realism-draws", type=int, default=20, help="realism study: draws of the inertial error")
     p.add_argument("--realism-seed", type=int, default=19, help="realism study: seed of the draws")
-    p.add_argument("--realism-workers", type=int, default=1, help="realism study: parallel processes")
+    p.add_argument("--realism-workers", type=int, default=1, help="realism study: Dask worker processes (1: the runs in this process)")
     p.add_argument("--realism-laws", default=None, help="realism study: only these laws (comma-separated "
                    "scenario names, e.g. panda-os-deploy,panda-rns-deploy)")
     p.add_argument("--realism-conditions", default=None, help=f"realism study: only these conditions "
