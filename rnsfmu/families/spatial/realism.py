@@ -327,7 +327,8 @@ def format_table(rows: list[dict]) -> str:
 def add_arguments(p) -> None:
     p.add_argument("--realism-draws", type=int, default=20, help="realism study: draws of the inertial error")
     p.add_argument("--realism-seed", type=int, default=19, help="realism study: seed of the draws")
-    p.add_argument("--realism-workers", type=int, default=1, help="realism study: Dask worker processes (1: the runs in this process)")
+    p.add_argument("--realism-workers", type=int, default=1,
+                   help="realism study: Dask worker processes (1: the runs in this process)")
     p.add_argument("--realism-laws", default=None, help="realism study: only these laws (comma-separated "
                    "scenario names, e.g. panda-os-deploy,panda-rns-deploy)")
     p.add_argument("--realism-conditions", default=None, help=f"realism study: only these conditions "
