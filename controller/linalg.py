@@ -12,7 +12,8 @@ come from a fixed number of unrolled Jacobi sweeps.
 * Householder QR: ``householder_qr``, ``qr_solve``, ``qr_solve_vec``, ``pinv_wide`` (A^+ of a wide matrix);
 * products and damped inverses: ``gram`` (Y^T Y), ``trace_scale``, ``damped_right_inverse``, ``blkdiag2``;
 * eigenvalues and conditions: ``sym_eig_jacobi``, ``cond_spd``, ``damping_spd`` (the damping rule of the
-  spatial laws), the first versions ``sym_eig_jacobi_trig``, ``cond_spd_trig`` (kept for the expanded laws);
+  spatial laws), ``far_from_singular`` (a cheap proof that its factor is 0), the first versions
+  ``sym_eig_jacobi_trig``, ``cond_spd_trig`` (kept for the expanded laws);
 * 2x2 in closed form (the planar laws): ``eig_spd2``, ``cond_spd2``, ``inv2``, ``damping_spd2``,
   ``damped_inv2``.
 
@@ -303,6 +304,24 @@ def sym_eig_jacobi_trig(A, sweeps: int = JACOBI_SWEEPS):
 def cond_spd_trig(A, sweeps: int = JACOBI_SWEEPS):
     """2-norm condition number of a symmetric positive definite matrix (Jacobi eigenvalues)."""
     return eig_ratio(sym_eig_jacobi_trig(A, sweeps))
+
+
+def far_from_singular(A, threshold):
+    """1 when the LDL^T pivots of A - 2 threshold trace(A) I are all positive, else 0 (NaN: 0): a proof without
+    eigenvalues that the symmetric positive semi-definite A has lambda_min > 2 threshold trace(A) >= 2 threshold
+    lambda_max, so that ``damping_spd``'s ratio exceeds twice its threshold and its factor is exactly 0 (the factor
+    2 is a margin far above the round-off of the Jacobi eigenvalues). About n^3/3 operations (72 for 6 x 6)
+    instead of the sweeps' thousands: the laws compute their eigenvalues only when this is 0 (issue 21)."""
+    n = A.shape[0]
+    s = 2 * threshold * sum(A[i, i] for i in range(n))
+    L, d, ok = {}, [], None
+    for j in range(n):
+        dj = A[j, j] - s - sum(L[j, k] * L[j, k] * d[k] for k in range(j))
+        ok = dj > 0 if ok is None else ca.logic_and(ok, dj > 0)
+        d.append(dj)
+        for i in range(j + 1, n):
+            L[i, j] = (A[i, j] - sum(L[i, k] * L[j, k] * d[k] for k in range(j))) / dj
+    return ok
 
 
 def damping_spd(A, threshold, lam_max, sweeps: int = JACOBI_SWEEPS):

@@ -86,8 +86,8 @@ from ..plant.parameters import Parameter, override
 from .kinds import KINDS, check_kind
 from .staging import select, stage
 from .linalg import (back_substitute, blkdiag2, chol_solve, chol_solve_fast, cholesky, cond_spd_trig,
-                     damped_right_inverse, damping_spd, gram, householder_qr, pinv_wide, qr_solve, qr_solve_vec,
-                     trace_scale, tri_solve)
+                     damped_right_inverse, damping_spd, far_from_singular, gram, householder_qr, pinv_wide, qr_solve,
+                     qr_solve_vec, trace_scale, tri_solve)
 
 INPUTS = ["theta", "theta_dot", "w_meas", "V_dot_ref", "w_ref", "base_wrench", "c", "p"]
 OUTPUTS = ["tau", "cond_mobility", "kinetic_energy", "F_B", "damping_factor"]
@@ -158,6 +158,8 @@ class SpatialController:
     def function(self) -> ca.Function:
         if self.kind == "rns" and not self.expanded:
             return self._rns_function()                       # an MX graph whose branches are conditional calls
+        if self.kind == "os" and not self.expanded:
+            return self._os_function()                        # an MX graph: the eigenvalues only where needed
         args = self.symbols()
         th, thd, w_meas, V_dot_ref, w_ref, base_wrench, c, p = args
         suffix = "_expanded" if self.expanded else ""
@@ -197,7 +199,19 @@ class SpatialController:
     def _os(self, th, thd, w_ref, V_dot_ref, cp, p, gravity_weight=None, posture_acc=None):
         """(5)-(6) rearranged without explicit inverses (L L^T = M, Y = L^-1 J^T, J M^-1 J^T = Y^T Y):
         tau = J^T (M_e (V_dot_ref + J M^-1 (c + g) - J6dot qd + k J qd) - w_ref) - k M qd, since
-        (I - J^T J_M#^T)(-M k qd) = -k M qd + k J^T M_e J qd."""
+        (I - J^T J_M#^T)(-M k qd) = -k M qd + k J^T M_e J qd. One SX graph: ``_os_core``, the damping rule,
+        ``_os_tail`` (``os_graph``: the same pieces, the eigenvalues only near a singularity)."""
+        k = self._os_core(th, thd, w_ref, V_dot_ref, cp, p, gravity_weight, posture_acc)
+        cond, factor, lam2 = damping(k["mobility"], cp)
+        tau = _os_tail(**{n: k[n] for n in OS_TAIL if n in k}, lam2=lam2)
+        return tau, cond, k["ke"], ca.SX.zeros(6), factor
+
+    OS_CORE = ("J", "mobility", "z", "w_ref", "k", "Mqd", "tau_n", "ke", "far")
+
+    def _os_core(self, th, thd, w_ref, V_dot_ref, cp, p, gravity_weight=None, posture_acc=None) -> dict:
+        """OS-C up to its damping rule (SX): the model terms, the mobility tensor, the task solve's right-hand side
+        z; ``far``: ``linalg.far_from_singular`` of the mobility tensor (1: the damping factor is 0); ``tau_n``
+        only with a null-space torque term."""
         rec, n = self.rec, self.arm.n
         par = rec.unpack(p)
         pose = rec.pose(th, par)
@@ -209,11 +223,11 @@ class SpatialController:
         L = cholesky(M)
         Y = tri_solve(L, J.T)
         mobility = gram(Y)
-        cond, factor, lam2 = damping(mobility, cp)
-        mobility_d = mobility + lam2 * ca.DM.eye(6)             # lam2 = 0 exactly away from singularities
         k = cp["k_null"]
         Mqd = M @ thd
         z = V_dot_ref + Y.T @ tri_solve(L, b) - Jdqd + k * (J @ thd)
+        out = {"J": J, "mobility": mobility, "w_ref": w_ref, "k": k, "Mqd": Mqd, "ke": 0.5 * ca.dot(thd, Mqd),
+               "far": far_from_singular(mobility, cp["damping.threshold"])}
         tau_n = ca.SX.zeros(n)                    # N^T y = y - J^T M_e J M^-1 y, folded into the task solve
         if gravity_weight is not None:
             tau_n = tau_n + gravity_weight * rec.rnea_pass(th, 0 * thd, None, par, pose)[0]
@@ -221,9 +235,43 @@ class SpatialController:
             tau_n = tau_n + M @ posture_acc
         if gravity_weight is not None or posture_acc is not None:
             z = z - Y.T @ tri_solve(L, tau_n)
-        F = chol_solve_fast(mobility_d, z) - w_ref
-        tau = J.T @ F - k * Mqd + tau_n
-        return tau, cond, 0.5 * ca.dot(thd, Mqd), ca.SX.zeros(6), factor
+            out["tau_n"] = tau_n
+        out["z"] = z
+        return out
+
+    def os_graph(self, outer: dict, make) -> tuple:
+        """OS-C as an MX graph of the MX values ``outer``, as ``rns_graph`` (``make``'s law inputs may add
+        ``gravity_weight``): the core one SX piece, the damping factor a conditional call (the Jacobi eigenvalues
+        only when ``far_from_singular`` cannot prove it 0), the tail; cond_mobility a piece of its own, so that a
+        Function of the torque alone does not compute it. The same operations on the same values as ``_os``."""
+        keys = []                                 # the core's values, in order (tau_n only with a null-space term)
+
+        def core(**sx):
+            law_in, extras = make(**sx)
+            c = law_in.pop("c")
+            cp = {name: c[i] for i, name in enumerate(self.names)}
+            law_in.pop("w_meas", None), law_in.pop("base_wrench", None)
+            vals = self._os_core(cp=cp, **law_in)
+            keys[:] = [key for key in self.OS_CORE if key in vals] + ["threshold", "dmax"]
+            vals.update(threshold=cp["damping.threshold"], dmax=cp["damping.max"])
+            return tuple(vals[key] for key in keys) + tuple(extras)
+        outs = stage(f"{self.kind}_spatial_core", core, **outer)
+        k = dict(zip(keys, outs))
+        factor, lam2 = select("os_damping", k["far"], _os_undamped, _os_damping, A=k["mobility"],
+                              threshold=k["threshold"], dmax=k["dmax"])
+        cond, = stage("os_cond", _os_cond, A=k["mobility"], threshold=k["threshold"], dmax=k["dmax"])
+        tau, = stage("os_tail", lambda **a: (_os_tail(**a),), **{n: k[n] for n in OS_TAIL if n in k}, lam2=lam2)
+        return (tau, cond, k["ke"], ca.MX.zeros(6), factor) + tuple(outs[len(keys):])
+
+    def _os_function(self) -> ca.Function:
+        """The Function of OS-C (``INPUTS`` -> ``OUTPUTS``) as the MX graph of ``os_graph``."""
+        outer = {name: ca.MX.sym(name, s.sparsity()) for name, s in zip(INPUTS, self.symbols())}
+
+        def make(**sx):
+            return ({"th": sx["theta"], "thd": sx["theta_dot"], "V_dot_ref": sx["V_dot_ref"], "w_ref": sx["w_ref"],
+                     "c": sx["c"], "p": sx["p"]}, ())
+        return ca.Function(f"{self.kind}_spatial_controller", list(outer.values()), list(self.os_graph(outer, make)),
+                           INPUTS, OUTPUTS)
 
     # ----------------------------------------------------------------- RNS-C (recursive dynamics)
     # The law as an MX graph of SX pieces (controller/staging.py): the core (the model terms, the singularity
@@ -409,6 +457,34 @@ class SpatialController:
         tau = ca.if_else(mode < 0.5, tau_cons, tau_given)
         cond = cond_spd_trig(J @ Minv_JT)                          # frame A: same eigenvalues as the world's
         return tau, cond, 0.5 * ca.dot(thd, M @ thd), F_B
+
+
+# --------------------------------------------------------------------------- OS-C's pieces (SX, see os_graph)
+
+OS_TAIL = ("J", "mobility", "z", "w_ref", "k", "Mqd", "tau_n")
+
+
+def _os_tail(J, mobility, z, w_ref, k, Mqd, lam2, tau_n=None):
+    """OS-C's torque from the core's values and the damping lam2 (0 exactly away from singularities)."""
+    mobility_d = mobility + lam2 * ca.DM.eye(6)
+    F = chol_solve_fast(mobility_d, z) - w_ref
+    tau = J.T @ F - k * Mqd
+    return tau if tau_n is None else tau + tau_n
+
+
+def _os_damping(A, threshold, dmax):
+    """(factor, lam2) of the damping rule (``damping``: the Jacobi eigenvalues)."""
+    return damping_spd(A, threshold, dmax, LAW_SWEEPS)[1:]
+
+
+def _os_undamped(A, threshold, dmax):
+    """(factor, lam2) = (0, 0) where ``far_from_singular`` proved the factor 0."""
+    return ca.SX(0), ca.SX(0)
+
+
+def _os_cond(A, threshold, dmax):
+    """cond_mobility as ``damping`` reports it."""
+    return (damping_spd(A, threshold, dmax, LAW_SWEEPS)[0],)
 
 
 # --------------------------------------------------------------------------- RNS-C's pieces (SX, see _rns_tail)

@@ -211,12 +211,15 @@ class SpatialTaskController:
 
     def function(self, integral: bool = False) -> ca.Function:
         """The law's Function (``INPUTS`` -> ``OUTPUTS``); ``integral``: with the integrator state z as a last input
-        and its rate z_rate as a last output (``INPUTS_INTEGRAL``, ``OUTPUTS_INTEGRAL``). Without, z = 0. OS-C: one
-        SX graph; RNS-C: an MX graph whose branches are conditional calls (``SpatialController.rns_graph``): the
-        task and the law's core one SX piece, then the law's branches, the FCI compensation (only when on) and the
-        saturation."""
-        if self.kind == "rns":
-            return self._rns_function(integral)
+        and its rate z_rate as a last output (``INPUTS_INTEGRAL``, ``OUTPUTS_INTEGRAL``). Without, z = 0. An MX graph
+        whose branches are conditional calls (``_graph_function``)."""
+        return self._graph_function(integral)
+
+    def sx_function(self, integral: bool = False) -> ca.Function:
+        """OS-C's ``function`` as the one SX graph it was before issue 21 (every branch computed, the eigenvalues
+        always): the same outputs to the last bit, the formulation the tests compare the graph with."""
+        if self.kind != "os":
+            raise ValueError("sx_function: OS-C only")
         sx = self._symbols()
         z = sx.pop("z")
         task = self._task(**sx, z=z, integral=integral)
@@ -237,7 +240,9 @@ class SpatialTaskController:
                                INPUTS_INTEGRAL, OUTPUTS_INTEGRAL, {"cse": True})
         return ca.Function(f"{self.kind}_task_controller", ins, outs, INPUTS, OUTPUTS, {"cse": True})
 
-    def _rns_function(self, integral: bool) -> ca.Function:
+    def _graph_function(self, integral: bool) -> ca.Function:
+        """The MX graph of ``function``: the task and the law's core one SX piece (``SpatialController.rns_graph``
+        / ``os_graph``), then the law's branches, the FCI compensation (only when on) and the saturation."""
         names = INPUTS_INTEGRAL if integral else INPUTS
         sx = self._symbols()
         outer = {k: ca.MX.sym(k, sx[k].sparsity()) for k in ([*sx][:-1] + (["z"] if integral else []))}
@@ -248,8 +253,12 @@ class SpatialTaskController:
             task = self._task(**s, z=z, integral=integral)
             cp = task["cp"]
             extras = [*task["errors"], cp["fci_gravity"] > 0.5, self._tau_max(cp), cp["saturate"]]
-            return dict(task["law"], c=task["law_c"]), tuple(extras + ([task["z_rate"]] if integral else []))
-        tau_cmd, cond, ke, F_B, damp, pos_err, rot_err, f_err, fci, tau_max, sat, *rate = self.law.rns_graph(outer, make)
+            law_in = dict(task["law"], c=task["law_c"])
+            if self.kind == "os":                                                 # (6)'s null-space gravity
+                law_in["gravity_weight"] = cp["gravity_joint_space"]
+            return law_in, tuple(extras + ([task["z_rate"]] if integral else []))
+        graph = self.law.rns_graph if self.kind == "rns" else self.law.os_graph
+        tau_cmd, cond, ke, F_B, damp, pos_err, rot_err, f_err, fci, tau_max, sat, *rate = graph(outer, make)
 
         def with_g(tau, th, p):                                                       # minus the model's g(q)
             par = rec.unpack(p)

@@ -46,7 +46,7 @@ KINDS = ("parameter", "input", "output")
 C_TYPES = {"Real": "CFG_TYPE_REAL", "Integer": "CFG_TYPE_INTEGER", "Boolean": "CFG_TYPE_BOOLEAN"}
 C_VARIABILITY = {"fixed": "CFG_VAR_FIXED", "tunable": "CFG_VAR_TUNABLE",
                  "discrete": "CFG_VAR_DISCRETE", "continuous": "CFG_VAR_CONTINUOUS"}
-ENTRY_POINTS = ("init", "step", "output", "dder", "dder0")
+ENTRY_POINTS = ("init", "step", "output", "output_fast", "dder", "dder0")
 ME_ENTRY_POINTS = ("deriv", "update", "me_dder", "me_dder0")
 # The directional derivatives (fmi2GetDirectionalDerivative; no simulation step calls them): their own C file,
 # <id>_model_ad.c (AD_SUFFIX), compiled at AD_OPT_LEVEL: -O1 compiles it about 3x faster than -O2 (a 7-joint
@@ -322,6 +322,23 @@ def _rename(f: ca.Function, name: str, keep_outputs: int = 1) -> ca.Function:
                        [f"i{i}" for i in range(len(args))], [f"o{i}" for i in range(keep_outputs)])
 
 
+def _check_fast_outputs(spec: FmuSpec) -> None:
+    """output_fast gives output's first entries (at the start values: a wrong order or count fails the build)."""
+    m = spec.n_fast_outputs
+    if not 0 < m <= len(spec.outputs):
+        raise ValueError(f"{spec.model_identifier}: output_fast gives {m} outputs, not 1..{len(spec.outputs)}")
+    p = [v.start if v.start is not None else 0.0 for v in spec.parameters]
+    u = [v.start if v.start is not None else 0.0 for v in spec.inputs]
+    x = spec.init(p)
+    full = np.array(spec.output(x, u, p, 0.0)).ravel()[:m]
+    fast = np.array(spec.output_fast(x, u, p, 0.0)).ravel()
+    if not np.array_equal(full, fast, equal_nan=True):
+        bad = [spec.outputs[i].name for i in range(m)
+               if not (full[i] == fast[i] or np.isnan(full[i]) and np.isnan(fast[i]))]
+        raise ValueError(f"{spec.model_identifier}: output_fast differs from output's first {m} entries at the "
+                         f"start values ({', '.join(bad[:4])})")
+
+
 def entry_functions(spec: FmuSpec) -> dict[str, ca.Function]:
     """The five C entry points, keyed by ENTRY_POINTS."""
     mid = spec.model_identifier
@@ -348,6 +365,9 @@ def entry_functions(spec: FmuSpec) -> dict[str, ca.Function]:
     dder0 = ca.Function(f"{mid}_dder0", [x, u, p, t, du, dp], [fwd(y0)], names, ["dy"])
     sx = all(f.is_a("SXFunction") for f in (spec.init, spec.output))
     fns = {"init": init, "step": step, "output": output, "dder": dder, "dder0": dder0}
+    if spec.output_fast is not None:
+        _check_fast_outputs(spec)
+        fns["output_fast"] = _rename(spec.output_fast, f"{mid}_output_fast")
     if spec.model_exchange:
         # flat SX for algebraic blocks; with dynamics an MX graph calling the model's ODE and its derivative
         fns.update(_me_functions(spec, init, output, sx and spec.derivatives is None))
@@ -535,6 +555,8 @@ def config_header(spec: FmuSpec, table: list[Row], fns: dict[str, ca.Function], 
         f"#define CFG_N_INPUTS {len(spec.inputs)}",
         f"#define CFG_N_PARAMS {len(spec.parameters)}",
         f"#define CFG_N_OUTPUTS {len(spec.outputs)}",
+        "/* the leading outputs CFG_FN_OUTPUT_FAST computes alone (all: there is none) */",
+        f"#define CFG_NY_FAST {spec.n_fast_outputs}",
         f"#define CFG_N_VARS {len(table)}",
         "/* index in p of the parameter giving the largest substep, -1: one substep per doStep */",
         f"#define CFG_SUBSTEP_PARAM {sub}",

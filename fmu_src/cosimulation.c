@@ -275,10 +275,18 @@ static int call_xupt(RnsInstance *S, CasadiFn fn, const double *x, double *out)
     return rns_call(S, fn, 4, in, 1, res);
 }
 
+/* y (and its fast part) no longer equals the outputs at the current x, u, p, time */
+static void outputs_changed(RnsInstance *S)
+{
+    S->d.y_valid = 0;
+    S->y_fast_valid = 0;
+}
+
 static void set_start_values(RnsInstance *S)
 {
     int i;
     memset(&S->d, 0, sizeof S->d);
+    S->y_fast_valid = 0;
     for (i = 0; i < NV; i++) {
         const CfgVariable *v = &cfg_vars[i];
         if (v->kind == CFG_KIND_PARAMETER)
@@ -413,7 +421,7 @@ RnsStatus rns_setup_experiment(RnsInstance *S, const char *fname, double start_t
     S->d.time = start_time;
     S->d.stop_time_defined = stop_time_defined ? 1 : 0;
     S->d.stop_time = stop_time_defined ? stop_time : 0.0;
-    S->d.y_valid = 0;
+    outputs_changed(S);
     return RNS_OK;
 }
 
@@ -421,7 +429,7 @@ void rns_enter_initialization(RnsInstance *S)
 {
     S->d.time = S->d.start_time;
     S->d.x_valid = 0;
-    S->d.y_valid = 0;
+    outputs_changed(S);
     S->d.state = ST_INIT_MODE;
 }
 
@@ -512,29 +520,48 @@ RnsStatus rns_ensure_x(RnsInstance *S, const char *fname)
     return RNS_OK;
 }
 
-RnsStatus rns_ensure_y(RnsInstance *S, const char *fname)
+/* 1 when reading output variable v needs more than the model's fast outputs (the first CFG_NY_FAST of y) */
+int rns_output_needs_all(const CfgVariable *v)
+{
+    return v->kind == CFG_KIND_OUTPUT && v->index >= (unsigned int)CFG_NY_FAST;
+}
+
+/* The outputs in y: all of them (all != 0), or at least the first CFG_NY_FAST, computed by the model's cheaper
+ * output_fast function when it has one and nothing else is asked for (its values are output's, bit for bit). */
+RnsStatus rns_ensure_y(RnsInstance *S, const char *fname, int all)
 {
     RnsStatus st;
-    if (S->d.y_valid || NY == 0)
+    int n = NY, i;
+    CasadiFn fn = CFG_FN_OUTPUT;
+    if (S->d.y_valid || NY == 0 || (!all && S->y_fast_valid))
         return RNS_OK;
     st = rns_ensure_x(S, fname);
     if (st != RNS_OK)
         return st;
-    if (call_xupt(S, CFG_FN_OUTPUT, S->d.x, S->y_tmp) != 0) {
+#ifdef CFG_FN_OUTPUT_FAST
+    if (!all) {
+        fn = CFG_FN_OUTPUT_FAST;
+        n = CFG_NY_FAST;
+    }
+#endif
+    if (call_xupt(S, fn, S->d.x, S->y_tmp) != 0) {
         LOG_ERR(S, "%s: the model's output function failed at t = %g", fname, S->d.time);
         return RNS_ERROR;
     }
-    if (!all_finite(S->y_tmp, NY)) {
-        int i;
+    if (!all_finite(S->y_tmp, n)) {
         for (i = 0; i < NV; i++)
-            if (cfg_vars[i].kind == CFG_KIND_OUTPUT && !isfinite(S->y_tmp[cfg_vars[i].index]))
+            if (cfg_vars[i].kind == CFG_KIND_OUTPUT && (int)cfg_vars[i].index < n &&
+                !isfinite(S->y_tmp[cfg_vars[i].index]))
                 break;
         LOG_ERR(S, "%s: the model gave a non-finite output %s at t = %g", fname,
                 i < NV ? cfg_vars[i].name : "?", S->d.time);
         return RNS_ERROR;
     }
-    memcpy(S->d.y, S->y_tmp, sizeof(double) * NY);
-    S->d.y_valid = 1;
+    memcpy(S->d.y, S->y_tmp, sizeof(double) * (size_t)n);
+    if (n == NY)
+        S->d.y_valid = 1;
+    else
+        S->y_fast_valid = 1;
     return RNS_OK;
 }
 
@@ -628,7 +655,7 @@ void rns_put_row(RnsInstance *S, const CfgVariable *v, double value)
     } else {
         S->d.u[v->index] = value;
     }
-    S->d.y_valid = 0;
+    outputs_changed(S);
 }
 
 int rns_derivative_mode(RnsInstance *S, const char *fname, const void *const arrays[4], const size_t sizes[4],
@@ -745,7 +772,7 @@ RnsStatus rns_do_step(RnsInstance *S, const char *fname, double t0, double H)
     }
     S->d.time = t0 + H;
     S->d.last_successful_time = S->d.time;
-    S->d.y_valid = 0; /* outputs are computed when they are read */
+    outputs_changed(S); /* outputs are computed when they are read */
     return RNS_OK;
 }
 
@@ -769,7 +796,7 @@ RnsStatus rns_set_time(RnsInstance *S, const char *fname, double time)
         return RNS_ERROR;
     }
     S->d.time = time;
-    S->d.y_valid = 0;
+    outputs_changed(S);
     return RNS_OK;
 }
 
@@ -787,7 +814,7 @@ RnsStatus rns_set_continuous_states(RnsInstance *S, const char *fname, const dou
     for (i = 0; i < nx; i++)
         S->d.x[i] = x[i];
     S->d.x_valid = 1; /* the states are the importer's now, not init(p) */
-    S->d.y_valid = 0;
+    outputs_changed(S);
     return RNS_OK;
 }
 
@@ -852,7 +879,7 @@ RnsStatus rns_update_discrete_states(RnsInstance *S, const char *fname)
             }
         for (i = NXC; i < NX; i++)
             S->d.x[i] = S->x_b[i];
-        S->d.y_valid = 0;
+        outputs_changed(S);
     }
 #else
     (void)S;
@@ -998,6 +1025,7 @@ RnsStatus rns_set_fmu_state(RnsInstance *S, const char *fname, void *state)
     if (s == NULL || !check_data(S, fname, &s->d))
         return RNS_ERROR;
     S->d = s->d;
+    S->y_fast_valid = 0;
     return RNS_OK;
 }
 

@@ -92,6 +92,10 @@ typedef struct {
 #ifndef CFG_N_EVENT_INDICATORS
 #define CFG_N_EVENT_INDICATORS 0
 #endif
+/* the leading outputs the model's output_fast computes (CFG_FN_OUTPUT_FAST); all of them when it has none */
+#ifndef CFG_NY_FAST
+#define CFG_NY_FAST CFG_N_OUTPUTS
+#endif
 
 #define NX CFG_N_STATES
 #define NU CFG_N_INPUTS
@@ -140,6 +144,7 @@ typedef struct {
 #define rns_kind_name RNS_CORE(rns_kind_name)
 #define rns_ensure_x RNS_CORE(rns_ensure_x)
 #define rns_ensure_y RNS_CORE(rns_ensure_y)
+#define rns_output_needs_all RNS_CORE(rns_output_needs_all)
 #define rns_compute_xdot RNS_CORE(rns_compute_xdot)
 #define rns_check_value RNS_CORE(rns_check_value)
 #define rns_fixed_after_init RNS_CORE(rns_fixed_after_init)
@@ -264,6 +269,7 @@ struct RnsInstance {
     RnsRelease free_memory;
     int logging_on;
     unsigned int log_categories;
+    int y_fast_valid;          /* the first CFG_NY_FAST entries of d.y are output_fast's at the current point */
     CfgVariable ders[CFG_DIM(NXC)]; /* der(x_c[i]), kind CFG_KIND_DERIVATIVE */
     /* scratch */
     double x_a[CFG_DIM(NX)], x_b[CFG_DIM(NX)];
@@ -333,7 +339,8 @@ RNS_INTERNAL const char *rns_kind_name(CfgKind kind);
 /* x = init(p) until initialization is over; y = output(x, u, p, t) when stale;
  * S->xdot = deriv(x, u, p, t). A model failure is logged and gives RNS_ERROR. */
 RNS_INTERNAL RnsStatus rns_ensure_x(RnsInstance *S, const char *fname);
-RNS_INTERNAL RnsStatus rns_ensure_y(RnsInstance *S, const char *fname);
+RNS_INTERNAL RnsStatus rns_ensure_y(RnsInstance *S, const char *fname, int all);
+RNS_INTERNAL int rns_output_needs_all(const CfgVariable *v);
 RNS_INTERNAL RnsStatus rns_compute_xdot(RnsInstance *S, const char *fname);
 
 /* Is value admissible for row v (finite, integral and in range for Integer,

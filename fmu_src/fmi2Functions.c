@@ -141,16 +141,17 @@ static fmi2Status prepare_get(RnsInstance *S, const char *fname, const fmi2Value
                               CfgType type)
 {
     size_t i;
-    int need_y = 0, need_xdot = 0;
+    int need_y = 0, need_all = 0, need_xdot = 0;
     RnsStatus st;
     for (i = 0; i < nvr; i++) {
         const CfgVariable *v = lookup(S, fname, vr[i], type);
         if (v == NULL)
             return fmi2Error;
         need_y |= v->kind == CFG_KIND_OUTPUT;
+        need_all |= rns_output_needs_all(v);
         need_xdot |= v->kind == CFG_KIND_DERIVATIVE;
     }
-    st = need_y ? rns_ensure_y(S, fname) : RNS_OK;
+    st = need_y ? rns_ensure_y(S, fname, need_all) : RNS_OK;
     if (st == RNS_OK && need_xdot)
         st = rns_compute_xdot(S, fname);
     return (fmi2Status)st;

@@ -222,17 +222,19 @@ static fmi3Status get_values(RnsInstance *S, const char *fname, const fmi3ValueR
 {
     size_t i, k = 0;
     unsigned int j;
-    int need_y = 0, need_xdot = 0;
+    int need_y = 0, need_all = 0, need_xdot = 0;
     for (i = 0; i < nvr; i++) {
         const Cfg3Variable *w = lookup(S, fname, vr[i], type);
         if (w == NULL)
             return fmi3Error;
         need_y |= w->first >= 0 && ROW(w->first)->kind == CFG_KIND_OUTPUT;
+        /* an array's rows are consecutive: its last one says whether it reaches past the fast outputs */
+        need_all |= w->first >= 0 && w->count > 0 && rns_output_needs_all(ROW(w->first + (int)w->count - 1));
         need_xdot |= w->first == -2;
     }
     if (!check_count(S, fname, vr, nvr, nValues, "nValues"))
         return fmi3Error;
-    if (need_y && rns_ensure_y(S, fname) != RNS_OK)
+    if (need_y && rns_ensure_y(S, fname, need_all) != RNS_OK)
         return fmi3Error;
     if (need_xdot && rns_compute_xdot(S, fname) != RNS_OK)
         return fmi3Error;

@@ -159,6 +159,11 @@ def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: s
     step = ca.Function(f"{kind}_step", [x, u, p, t, h], [ctrl.integrator_step()(x, rate, h, p[:nc])],
                        ["x", "u", "p", "t", "h"], ["x_next"])
     output = ca.Function(f"{kind}_output", [x, u, p, t], [y], ["x", "u", "p", "t"], ["y"])
+    # tau, saturated, damping_active, damping_factor alone: without cond_mobility's eigenvalues (OS-C computes them
+    # only near a singularity then), the kinetic energy, the task errors and F_B, for an importer that reads the
+    # torque only (a robot's loop, a Simulink model wired to tau)
+    output_fast = ca.Function(f"{kind}_output_fast", [x, u, p, t], [ca.vertcat(*outs[:4])], ["x", "u", "p", "t"],
+                              ["y_fast"])
     derivatives = ca.Function(f"{kind}_derivatives", [x, u, p, t], [ctrl.integrator_rate()(x, rate, p[:nc])],
                               ["x", "u", "p", "t"], ["xdot"])
     title = {"rns": "Reaction null-space motion/force controller RNS-C (Nenchev, Okawa, Sone 2015, (32)-(33))",
@@ -166,7 +171,7 @@ def spatial_controller_spec(desc: ArmDescription, kind: str, model_identifier: s
     return FmuSpec(model_identifier, f"{title}, 6-D pose task with force along the plane's normal; "
                    f"{arm_summary(desc)}", params, inputs, outputs, NZ, init, step, output,
                    extra={"arm": desc.name, "icon": icon_data(kind, desc)}, model_exchange=True,
-                   derivatives=derivatives, state_variables=tuple(INTEGRAL_NAMES))
+                   derivatives=derivatives, state_variables=tuple(INTEGRAL_NAMES), output_fast=output_fast)
 
 
 def path_spec(n_segments: int = N_SEGMENTS, model_identifier="rnsfmu_path") -> FmuSpec:

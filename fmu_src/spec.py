@@ -12,7 +12,10 @@ Semantics of one co-simulation step from t to t + H (the wrapper implements them
 * ``step(x, u, p, t, h) -> x``    one substep of length h (u held); the wrapper takes
   ``ceil(H / h_max - 1e-9)`` equal substeps, h_max being the value of the parameter
   named ``substep_parameter`` (one substep of H when it is None);
-* ``output(x, u, p, t) -> y``     the outputs at a communication point.
+* ``output(x, u, p, t) -> y``     the outputs at a communication point;
+* ``output_fast(x, u, p, t) -> y[:m]`` (optional) the first m outputs alone, the same numbers as ``output``'s, for
+  less work (a law's torque without its diagnostics): a read that asks for none of the other outputs gets them
+  from it (the wrapper: ``rns_ensure_y``).
 
 x, u, p and y are dense column vectors (``p`` in the order of ``parameters``, ``u`` of
 ``inputs``, ``y`` of ``outputs``). Integer and Boolean variables travel as doubles.
@@ -71,6 +74,12 @@ class FmuSpec:
     derivatives: ca.Function | None = None
     event_update: ca.Function | None = None
     state_variables: tuple[str, ...] = ()
+    output_fast: ca.Function | None = None      # the first outputs alone, cheaper (the module docstring)
+
+    @property
+    def n_fast_outputs(self) -> int:
+        """How many leading outputs ``output_fast`` gives (all of them without it)."""
+        return int(self.output_fast.nnz_out(0)) if self.output_fast is not None else len(self.outputs)
 
     @property
     def n_cstates(self) -> int:

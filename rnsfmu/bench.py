@@ -325,8 +325,15 @@ def _panda_rows(calls, repeats, workdir):
         old = SpatialController(arm, kind, expanded=True).function()
         t_old, out_old = c_harness(old, args, max(calls // 20, 50), repeats, workdir / old.name())
         assert np.allclose(out_old, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max()), (kind, out_old, ref)
+        # the torque alone (what an FMU read of tau costs: the controller's output_fast): OS-C's eigenvalues only
+        # near a singularity there (controller/spatial.py os_graph)
+        mx = fn.mx_in()
+        tau_fn = ca.Function(f"{fn.name()}_tau", mx, [fn(*mx)[0]])
+        t_tau, out_tau = c_harness(tau_fn, args, max(calls // 10, 100), repeats, workdir / tau_fn.name())
+        assert np.array_equal(out_tau, ref), (kind, out_tau, ref)
         rows[f"Panda {kind.upper()}-C law"] = row | {
-            "C expanded (old)": t_old, "CasADi Python": _timeit(lambda fn=fn: fn(*args), max(calls // 50, 50), repeats)}
+            "C torque alone": t_tau, "C expanded (old)": t_old,
+            "CasADi Python": _timeit(lambda fn=fn: fn(*args), max(calls // 50, 50), repeats)}
     # plant: in contact (2 mm into a horizontal plane under the EE), moving, some torque
     new, old = TablePlant(arm.desc, point=point), TablePlant(arm.desc, dynamics="expanded", point=point)
     env = new.values
@@ -701,7 +708,7 @@ def print_table(result, out=sys.stdout):
             med, spread = _stats(samples)
             ratio = f"{med / aba:>8.2f}" if aba else f"{'':>8}"
             target = ""
-            if route == "C harness" and name in PANDA_ABA_TARGETS:
+            if route in ("C harness", "C torque alone") and name in PANDA_ABA_TARGETS:
                 goal = PANDA_ABA_TARGETS[name]
                 target = f"<= {goal:g}x ABA: " + (("met" if med / aba <= goal else "MISSED") if aba else "no ABA")
             w(f"{row:<22}{route:<18}{med:>10.3f}{spread:>8.0%}{med / base:>9.2f}{ratio}  {target}\n")
@@ -852,19 +859,25 @@ def speed_markdown(result: dict, build: dict | None = None) -> str:
                          "target beside it, and the same C at -O1 and -O3. The plant step is 40 evaluations of "
                          "the dynamics (10 RK4 substeps of 4 stages; the last row is one, every option in): at 4x ABA "
                          "each would have to cost 0.1x ABA (Pinocchio's CRBA alone costs 0.25x):")
-        lines += ["", "| Panda, one evaluation | C harness -O2 | x ABA | target | -O1 | -O3 | expanded (old) | "
-                      "CasADi from Python |", "|---|---|---|---|---|---|---|---|"]
+        lines += ["", "| Panda, one evaluation | C harness -O2 | x ABA | target | torque alone | -O1 | -O3 | "
+                      "expanded (old) | CasADi from Python |", "|---|---|---|---|---|---|---|---|---|"]
         for row, routes in result["panda"].items():
             med = _stats(routes["C harness"])[0]
             goal = PANDA_ABA_TARGETS.get(row)
-            verdict = "" if goal is None else (f"<= {goal:g}x: " + (("met" if med / aba <= goal else "missed")
-                                                                     if aba else "no ABA"))
+
+            def verdict_of(t, goal=goal):
+                return "" if goal is None else (("met" if t / aba <= goal else "missed") if aba else "no ABA")
+            verdict = f"<= {goal:g}x: {verdict_of(med)}" if goal is not None else ""
+            if goal is not None and "C torque alone" in routes:
+                verdict += f" (torque alone: {verdict_of(_stats(routes['C torque alone'])[0])})"
 
             def cell(route, routes=routes, med=med):
                 return (f"{_us(_stats(routes[route])[0])} ({_stats(routes[route])[0] / med:.2f}x)"
                         if route in routes else "")
+            tau = (f"{_us(_stats(routes['C torque alone'])[0])} ({_stats(routes['C torque alone'])[0] / aba:.2f}x ABA)"
+                   if "C torque alone" in routes and aba else "")
             lines.append(f"| {row.removeprefix('Panda ')} | {_us(med)} | "
-                         f"{f'{med / aba:.2f}' if aba else ''} | {verdict} | {cell('C harness -O1')} | "
+                         f"{f'{med / aba:.2f}' if aba else ''} | {verdict} | {tau} | {cell('C harness -O1')} | "
                          f"{cell('C harness -O3')} | {cell('C expanded (old)')} | {cell('CasADi Python')} |")
     for key, title in (("study", "study1-rns (6 s, 6000 steps)"), ("panda_study", "panda-rns (15 s, 15000 steps)")):
         rows = result.get(key) or {}

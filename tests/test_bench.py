@@ -72,7 +72,7 @@ def test_speed_page_from_the_json():
                                        "compile_wall": 15.0, "compile": {"linux64": 28.0}}]}
     page = bench.speed_markdown(result, build)
     assert "load average 3.3 at the start" in page
-    assert "| RNS-C law | 2 us | 1.00 | <= 1.2x: met | 3 us (1.50x) |" in page
+    assert "| RNS-C law | 2 us | 1.00 | <= 1.2x: met |  | 3 us (1.50x) |" in page
     assert "| OS-C law | 1.8 us | 0.90 | <= 0.8x: missed |" in page
     assert "ABA 2 us, CRBA 0.5 us (0.25x ABA)" in page
     assert "0.50 s (30.0x real time) | 60,000 steps/s (60.0x real time), c loop | 0.75 s | 2 MB |" in page

@@ -160,6 +160,33 @@ def test_damping_spd_rule(rng):
                 assert float(factor) == 0.0 and float(lam2) == 0.0
 
 
+def test_far_from_singular_is_a_proof_that_the_damping_factor_is_zero(rng):
+    """far_from_singular(A, threshold) = 1 only where damping_spd's factor is 0, and it is 1 where the eigenvalue
+    ratio s exceeds twice the threshold by a margin (the trace bound: lambda_min > 2 threshold trace(A)); a
+    singular A, a NaN and threshold 1 (damped everywhere) give 0."""
+    A_, t_ = ca.SX.sym("A", 6, 6), ca.SX.sym("t")
+    far_f = ca.Function("far", [A_, t_], [la.far_from_singular(A_, t_)])
+    factor_f = ca.Function("factor", [A_, t_], [la.damping_spd(A_, t_, 1e-3, 5)[1]])
+    seen = {0: 0, 1: 0}
+    for cond in (3.0, 1e2, 1e3, 1e4, 1e6, 1e9):
+        for _ in range(20):
+            A = spd(rng, 6, cond=cond)
+            ev = np.linalg.eigvalsh(A)
+            s, tr = ev[0] / ev[-1], np.trace(A)
+            for threshold in (1e-7, 1e-4, 1e-3, 1e-2, 1.0):
+                far, factor = float(far_f(A, threshold)), float(factor_f(A, threshold))
+                seen[int(far)] += 1
+                if far:
+                    assert factor == 0.0 and s > 2 * threshold
+                if ev[0] > 2.01 * threshold * tr:
+                    assert far == 1.0, (cond, threshold)
+    assert seen[0] > 50 and seen[1] > 50                    # both answers occur
+    singular = spd(rng, 6)
+    singular[:, 0] = singular[0, :] = 0.0
+    assert float(far_f(singular, 1e-7)) == 0.0 and float(far_f(np.full((6, 6), np.nan), 1e-7)) == 0.0
+    assert float(far_f(spd(rng, 6), 0.0)) == 1.0
+
+
 def test_2x2_closed_forms(rng):
     for _ in range(5):
         A = spd(rng, 2, cond=rng.uniform(1.5, 1e4))

@@ -129,9 +129,17 @@ def test_laws_equal_expanded(laws, kind, record):
     record(f"{kind.upper()}-C recursive vs expanded ({N_STATES} states, {len(GAINS) if kind == 'rns' else 2} "
            f"option sets)", worst)
     assert max(worst.values()) < TOL, worst
-    # RNS-C is an MX graph of SX pieces (its branches conditional calls): its size is that of the one SX graph
-    size = {e: (f[(kind, e)].expand() if f[(kind, e)].is_a("MXFunction") else f[(kind, e)]).n_instructions()
-            for e in (False, True)}
+    # the laws are MX graphs of SX pieces (their branches conditional calls): the size of the recursive law is that
+    # of its one SX graph (RNS-C's expanded; OS-C's the SX formulation it equals, controller/spatial.py _os: its
+    # expanded graph would count the Jacobi sweeps twice, in the damping branch and in cond_mobility's piece)
+    def one_graph(e):
+        g = f[(kind, e)]
+        if kind == "os" and not e:
+            ctrl = SpatialController(arm, "os")
+            syms = ctrl.symbols()
+            return ca.Function("os_sx", syms, list(ctrl.expressions(*syms)), {"cse": True})
+        return g.expand() if g.is_a("MXFunction") else g
+    size = {e: one_graph(e).n_instructions() for e in (False, True)}
     assert size[False] < 0.6 * size[True], size
 
 
