@@ -9,7 +9,8 @@ temporary name and moved into place, so runs in parallel share it. Without a com
 or ``RNSFMU_SSP_LOOP=python``) ``library()`` returns None and says why (``unavailable()``): the runner steps in
 Python, with the same results (tests/test_runner_identity.py runs both).
 
-One call ``run(...)`` steps k = k0 .. k1 - 1: per step the program (gather the inputs from the outputs, then
+One call ``run(...)`` steps k = k0 .. k1 - 1: per step the program (gather the inputs from the outputs, apply the
+connections' linear transformations, then
 fmi2SetReal / fmi2GetReal), the row recorded (every output, then every input), and unless k = N every component's
 fmi2DoStep(t0 + k h, h); it stops at the first status above fmi2Warning and says where (``at``: the step, ``where``:
 the program's call, or -1 - i for component i's doStep)."""
@@ -41,6 +42,10 @@ typedef struct {            /* one call of the program: gather (n_gather > 0), t
     const intptr_t* gather; /* into[i] = y[gather[i]], i < n_gather */
     size_t n_gather;
     double* into;
+    const intptr_t* lin_at; /* then into[lin_at[j]] = lin_factor[j] * into[lin_at[j]] + lin_offset[j], j < n_lin */
+    const double* lin_factor;
+    const double* lin_offset;
+    size_t n_lin;
 } rnsfmu_op;
 
 typedef struct {
@@ -62,6 +67,8 @@ int rnsfmu_ssp_run(const rnsfmu_op* program, int n_program, const rnsfmu_step* s
             size_t g;
             for (g = 0; g < op->n_gather; ++g)
                 op->into[g] = y[op->gather[g]];
+            for (g = 0; g < op->n_lin; ++g)          /* the connections' ssc:LinearTransformation */
+                op->into[op->lin_at[g]] = op->lin_factor[g] * op->into[op->lin_at[g]] + op->lin_offset[g];
             st = op->fn(op->c, op->vr, op->n, op->values);
             if (st > 1) { *at = k; *where = i; return st; }
         }
@@ -86,7 +93,8 @@ EXT = {"win32": ".dll", "darwin": ".dylib"}.get(sys.platform, ".so")
 class Op(ctypes.Structure):
     _fields_ = [("fn", ctypes.c_void_p), ("c", ctypes.c_void_p), ("vr", ctypes.c_void_p), ("n", ctypes.c_size_t),
                 ("values", ctypes.c_void_p), ("gather", ctypes.c_void_p), ("n_gather", ctypes.c_size_t),
-                ("into", ctypes.c_void_p)]
+                ("into", ctypes.c_void_p), ("lin_at", ctypes.c_void_p), ("lin_factor", ctypes.c_void_p),
+                ("lin_offset", ctypes.c_void_p), ("n_lin", ctypes.c_size_t)]
 
 
 class Step(ctypes.Structure):

@@ -7,8 +7,9 @@ all components from the previous step's outputs; this runner:
    well-formed and valid against the SSP 1.0 XSDs; every component's FMU is in the archive;
    every connector names a variable of the FMU of the same causality, type and unit; every
    connection joins an output to an input of the same type and unit (unit definitions
-   compared by their SI base-unit signature) and carries no transformation (``ssc:LinearTransformation``
-   and the mappings are refused: this runner passes values unchanged); every FMU input is connected exactly once;
+   compared by their SI base-unit signature); a connection's ``ssc:LinearTransformation`` (the input gets
+   factor * output + offset) is applied, a mapping transformation refused; every FMU input is connected exactly
+   once;
    every bound parameter exists in the FMU as a parameter with the same type (and unit);
    the step size is > 0 and divides the stop time;
 2. instantiates each FMU (``fmpy.fmi2.FMU2Slave`` on its extracted binaries, resources and model
@@ -55,9 +56,9 @@ from .instance import FmuInstance, address
 from .sspxml import NS, SSD_NAME, SSPError, where
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
-# the connection transformations of SSP 1.0 (SystemStructureCommon): refused by ``load``
-TRANSFORMATIONS = ("LinearTransformation", "BooleanMappingTransformation", "IntegerMappingTransformation",
-                   "EnumerationMappingTransformation")
+# the mapping transformations of SSP 1.0 (SystemStructureCommon) a connection may carry: refused by ``load`` (the
+# connections are Real); ssc:LinearTransformation is applied
+MAPPINGS = ("BooleanMappingTransformation", "IntegerMappingTransformation", "EnumerationMappingTransformation")
 STATUS = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
 REL_TOL = 1e-9
 MAX_STEPS = 2_000_000       # communication steps of one run (one recorded row each)
@@ -103,6 +104,9 @@ class SystemInfo:
     stop_time: float | None
     step_size: float | None
     order: list[str]                # data-flow order
+    # (component, input) -> (factor, offset) of the connection's ssc:LinearTransformation: the input gets
+    # factor * output + offset
+    transforms: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -367,17 +371,19 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
     by_name = {c.name: c for c in comps}
     declared = set(ctypes_)
     conns = []
+    transforms: dict[tuple[str, str], tuple[float, float]] = {}
     incoming: dict[tuple[str, str], int] = {}
     for cel in root.iterfind("ssd:System/ssd:Connections/ssd:Connection", NS):
         a, ac, b, bc = (cel.get(k) for k in ("startElement", "startConnector", "endElement", "endConnector"))
         loc = where(fname, cel) + f" {a}.{ac} -> {b}.{bc}"
         if a is None or b is None:
             raise SSPError(f"{loc}: connections to the system's own connectors are not supported")
-        for tr in TRANSFORMATIONS:
+        for tr in MAPPINGS:
             if cel.find(f"ssc:{tr}", NS) is not None:
                 # refused, not ignored: the value that would reach the input is not the one this runner passes
-                raise SSPError(f"{loc}: the connection has an ssc:{tr}; this runner passes values unchanged and "
-                               f"supports no transformation (libcosim does: --engine libcosim)")
+                raise SSPError(f"{loc}: the connection has an ssc:{tr}; this runner supports only "
+                               f"ssc:LinearTransformation (its connections are Real)")
+        lin = cel.find("ssc:LinearTransformation", NS)
         for e, cn, kind in ((a, ac, "output"), (b, bc, "input")):
             if e not in by_name:
                 raise SSPError(f"{loc}: no component {e!r}")
@@ -399,6 +405,8 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
         incoming[(b, bc)] = incoming.get((b, bc), 0) + 1
         if incoming[(b, bc)] > 1:
             raise SSPError(f"{loc}: input {b}.{bc} is connected more than once")
+        if lin is not None:
+            transforms[(b, bc)] = _linear_transformation(lin, loc)
         conns.append((a, ac, b, bc))
     for c in comps:
         for v in c.model_description.modelVariables:
@@ -406,7 +414,22 @@ def load(path, extract_dir, extra=None) -> SystemInfo:
                 raise SSPError(f"{fname}: input {c.name}.{v.name} (component {c.name!r}, line {c.line}) "
                                f"is not connected")
     order = _data_flow_order(comps, conns, fname)
-    return SystemInfo(path, root.get("name"), comps, conns, start, stop, step, order)
+    return SystemInfo(path, root.get("name"), comps, conns, start, stop, step, order, transforms)
+
+
+def _linear_transformation(el, loc: str) -> tuple[float, float]:
+    """(factor, offset) of an ssc:LinearTransformation (SSP 1.0: both optional, 1 and 0), finite."""
+    out = []
+    for key, default in (("factor", "1"), ("offset", "0")):
+        text = el.get(key, default)
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not math.isfinite(v):
+            raise SSPError(f"{loc}: ssc:LinearTransformation {key}={text!r} is not a finite number")
+        out.append(v)
+    return out[0], out[1]
 
 
 def _data_flow_order(comps, conns, fname) -> list[str]:
@@ -616,6 +639,10 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
             s.take = np.array([feeds[(s.name, v.name)] for v in s.inputs], dtype=np.intp)
             s.U = YU[u_off[s.name]:u_off[s.name] + s.n_in]          # a view
             s.pU, s.pY = base + 8 * u_off[s.name], base + 8 * y_off[s.name]
+            # the inputs behind a LinearTransformation: (their places in U, factors, offsets)
+            tr = [(i, *info.transforms[(s.name, v.name)]) for i, v in enumerate(s.inputs)
+                  if (s.name, v.name) in info.transforms]
+            s.lin = _linear(tr)
         order = [by_name[n] for n in info.order]
         columns = [f"{s.name}.{v.name}" for s in slaves for v in s.outputs]
         columns += [f"{s.name}.{v.name}" for s in slaves for v in s.inputs]
@@ -623,15 +650,17 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
         gather = Y.take                          # gather(indices, None, into): into[:] = Y[indices]
 
         # one communication point as a list of calls (fn, instance, vrs, n, values, gather, indices, into, slave,
-        # what): gather (unless None) fills the inputs from the outputs, then fn is fmi2GetReal or fmi2SetReal
+        # what, lin): gather (unless None) fills the inputs from the outputs, lin (unless None: places, factors,
+        # offsets) transforms some of them, then fn is fmi2GetReal or fmi2SetReal
         def get(s):
             r = s.raw_calls
-            return (r.get_real, r.c, address(s.vr_out), s.n_out, s.pY, None, None, None, s, "fmi2GetReal (outputs)")
+            return (r.get_real, r.c, address(s.vr_out), s.n_out, s.pY, None, None, None, s, "fmi2GetReal (outputs)",
+                    None)
 
         def put(s, take=True):
             r = s.raw_calls
             return (r.set_real, r.c, address(s.vr_in), s.n_in, s.pU, gather if take else None, s.take, s.U, s,
-                    "fmi2SetReal (inputs)")
+                    "fmi2SetReal (inputs)", s.lin if take else None)
 
         propagate = [get(s) for s in slaves if not s.feedthrough]
         for s in order:
@@ -643,7 +672,9 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
             puts = [put(s, take=False) for s in slaves if s.n_in]
             if puts:
                 every_input = np.concatenate([s.take for s in slaves])
-                puts[0] = puts[0][:5] + (gather, every_input, YU[ny:]) + puts[0][8:]
+                tr = [(u_off[s.name] - ny + i, *info.transforms[(s.name, v.name)]) for s in slaves
+                      for i, v in enumerate(s.inputs) if (s.name, v.name) in info.transforms]
+                puts[0] = puts[0][:5] + (gather, every_input, YU[ny:]) + puts[0][8:10] + (_linear(tr),)
             program = [get(s) for s in slaves] + puts + [get(s) for s in order if s.feedthrough]
         steps = [(s.raw_calls.do_step, s.raw_calls.c, s) for s in slaves]
 
@@ -654,9 +685,11 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
                                    parameters=parameters, models=models(info))
             s.fail(what, st, t, k, part)
 
-        for fn, c, vr, n, p, take, idx, into, s, what in propagate:     # initialisation: data-flow order
+        for fn, c, vr, n, p, take, idx, into, s, what, lin in propagate:     # initialisation: data-flow order
             if take is not None:
                 take(idx, None, into)
+                if lin is not None:
+                    into[lin[0]] = lin[1] * into[lin[0]] + lin[2]
             st = fn(c, vr, n, p)
             if st > 1:
                 fail(s, what + " after initialisation", st, t0, 0)
@@ -691,9 +724,11 @@ def _python_steps(program, steps, YU, rec, t0, h, N, every, bar, fail) -> None:
     block, j, BLOCK = None, _Rows.BLOCK, _Rows.BLOCK
     for k in range(N + 1):
         t = t0 + k * h
-        for fn, c, vr, n, p, take, idx, into, s, what in program:
+        for fn, c, vr, n, p, take, idx, into, s, what, lin in program:
             if take is not None:
                 take(idx, None, into)
+                if lin is not None:
+                    into[lin[0]] = lin[1] * into[lin[0]] + lin[2]
             st = fn(c, vr, n, p)
             if st > 1:
                 fail(s, what, st, t, k)
@@ -715,12 +750,15 @@ def _c_steps(lib, program, steps, YU, rec, t0, h, N, every, bar, fail) -> None:
     """Steps 0 .. N by ``native``'s loop, the same calls as ``_python_steps``: in pieces that end where a block of
     rows ends or where the Python loop updates the progress (after step k with k % every == 0, k < N)."""
     ops = (native.Op * len(program))()
-    for op, (fn, c, vr, n, p, take, idx, into, _, _) in zip(ops, program):
+    for op, (fn, c, vr, n, p, take, idx, into, _, _, lin) in zip(ops, program):
         op.fn, op.c, op.vr, op.n, op.values = _fn_address(fn), c, vr, n, p
         if take is not None:
             if idx.dtype != np.intp or not idx.flags.c_contiguous:
                 raise SSPError("internal: a gather's indices must be contiguous intp")
             op.gather, op.n_gather, op.into = address(idx), len(idx), address(into)
+            if lin is not None:
+                op.lin_at, op.lin_factor, op.lin_offset, op.n_lin = (address(lin[0]), address(lin[1]),
+                                                                     address(lin[2]), len(lin[0]))
     stp = (native.Step * len(steps))()
     for sp, (fn, c, _) in zip(stp, steps):
         sp.fn, sp.c = _fn_address(fn), c
@@ -747,6 +785,16 @@ def _c_steps(lib, program, steps, YU, rec, t0, h, N, every, bar, fail) -> None:
         if last < N and last % every == 0:
             bar.update(last + 1)
         k = k1
+
+
+def _linear(rows):
+    """(places, factors, offsets) as contiguous arrays (intp, float64, float64) of [(place, factor, offset)], or
+    None for none."""
+    if not rows:
+        return None
+    at, f, o = zip(*rows)
+    return (np.ascontiguousarray(at, dtype=np.intp), np.ascontiguousarray(f, dtype=float),
+            np.ascontiguousarray(o, dtype=float))
 
 
 def _fn_address(fn) -> int:

@@ -245,12 +245,50 @@ def test_unit_mismatch_on_connector(base, tmp_path):
         run_ssp(bad)
 
 
-def test_connection_transformation_is_refused_not_ignored(base, tmp_path):
+def _transformed(base, tmp_path, attrs, name="lin.ssp"):
+    """study1-os with plant.f_normal -> controller.f_meas through an ssc:LinearTransformation of ``attrs``."""
+    return _ssd_edit(base, tmp_path, lambda s: re.sub(
+        r'(<ssd:Connection startElement="plant" startConnector="f_normal"[^>]*)/>',
+        rf'\1><ssc:LinearTransformation {attrs}/></ssd:Connection>', s), name)
+
+
+@pytest.mark.parametrize("algorithm", runner.ALGORITHMS)
+def test_a_linear_transformation_reaches_the_input(base, tmp_path, algorithm):
+    """factor * output + offset is what the input gets (recorded as set, both stepping loops, the same bits); the
+    identity transformation changes nothing; libcosim runs the same archive to the same signals."""
+    path = _transformed(base, tmp_path, 'factor="2.0" offset="0.5"')
+    runs = {loop: runner.simulate(path, algorithm, stop=0.2, loop=loop) for loop in runner.LOOPS}
+    c, py = runs["c"], runs["python"]
+    assert np.array_equal(c.data, py.data)
+    col = {n: i for i, n in enumerate(c.columns)}
+    f_out, f_in = c.data[:, col["plant.f_normal"]], c.data[:, col["controller.f_meas"]]
+    assert np.array_equal(f_in, 2.0 * f_out + 0.5)      # row k: the input set at t_k from the output read at t_k
+    assert np.max(np.abs(f_out)) > 0.05                                    # a force that is not zero
+    plain = runner.simulate(base, algorithm, stop=0.2)
+    ident = runner.simulate(_transformed(base, tmp_path, 'factor="1" offset="0"', "id.ssp"), algorithm, stop=0.2)
+    assert np.array_equal(ident.data, plain.data) and not np.array_equal(c.data, plain.data)
+    if algorithm == "jacobi":
+        from rnsfmu.ssp.cosim import have_libcosim
+        if have_libcosim():
+            lc = run_ssp_libcosim(path, stop=0.2)
+            ours = run_ssp(path, "jacobi", stop=0.2)
+            assert_agrees(lc, ours, "libcosim with the LinearTransformation")
+
+
+@pytest.mark.parametrize("attrs, message", [('factor="INF"', "factor='INF' is not a finite number"),
+                                            ('offset="NaN"', "offset='NaN' is not a finite number")])
+def test_a_bad_linear_transformation_is_refused(base, tmp_path, attrs, message):
+    with pytest.raises(SSPError, match=r"plant.f_normal -> controller.f_meas: ssc:LinearTransformation " + message):
+        run_ssp(_transformed(base, tmp_path, attrs))
+
+
+def test_a_mapping_transformation_is_refused_not_ignored(base, tmp_path):
     bad = _ssd_edit(base, tmp_path, lambda s: re.sub(
         r'(<ssd:Connection startElement="plant" startConnector="f_normal"[^>]*)/>',
-        r'\1><ssc:LinearTransformation factor="2.0" offset="0.5"/></ssd:Connection>', s))
-    with pytest.raises(SSPError, match=r"<Connection> \(line \d+\) plant.f_normal -> controller.f_meas: the "
-                                       r"connection has an ssc:LinearTransformation"):
+        r'\1><ssc:BooleanMappingTransformation><ssc:MapEntry source="true" target="false"/>'
+        r'</ssc:BooleanMappingTransformation></ssd:Connection>', s))
+    with pytest.raises(SSPError, match=r"plant.f_normal -> controller.f_meas: the connection has an "
+                                       r"ssc:BooleanMappingTransformation"):
         run_ssp(bad)
 
 
