@@ -480,13 +480,13 @@ def run(scenario: str, host: str | None = None, sim: bool = False, duration: flo
     if contact not in ("spring", "rigid"):
         raise RobotError(f"--contact must be spring or rigid, got {contact!r}")
     move, moved = bool(move_to_start), 0.0
+    s = load(scenario, duration, overrides, scenarios_file)      # the scenario's errors first, extras or not
+    if sim and s.arm != "fr3":
+        raise RobotError(f"--sim simulates an FR3; scenario {scenario!r} is for arm {s.arm!r} (use an fr3-* one)")
     try:
         import pylibfranka
     except ImportError:
         raise RobotError("`rnsfmu robot` needs pylibfranka: pip install 'rnsfmu[robot]'") from None
-    s = load(scenario, duration, overrides, scenarios_file)
-    if sim and s.arm != "fr3":
-        raise RobotError(f"--sim simulates an FR3; scenario {scenario!r} is for arm {s.arm!r} (use an fr3-* one)")
     name = f"{s.name}{SUFFIX}"
     out_dir = Path(out_dir if out_dir is not None else "results")
     result_paths(out_dir, name)

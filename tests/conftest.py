@@ -66,9 +66,11 @@ def pytest_collection_modifyitems(config, items):
         config.hook.pytest_deselected(items=slow)
         items[:] = keep
         config._rnsfmu_slow_deselected = len(slow)
+        if _is_worker(config):
+            config.workeroutput["slow_deselected"] = len(slow)
 
 
-_CPU = pytest.StashKey[dict]()     # test node id -> CPU seconds (--cpu-durations)
+_CPU = pytest.StashKey[dict]()     # test node id -> CPU seconds (--cpu-durations), in the process that reports
 
 
 def _cpu_seconds() -> float:
@@ -76,18 +78,55 @@ def _cpu_seconds() -> float:
     return t.user + t.system + t.children_user + t.children_system
 
 
+def _is_worker(config) -> bool:
+    """Whether this process is a pytest-xdist worker (the controller reports; workers run the tests)."""
+    return hasattr(config, "workerinput")
+
+
+_CPU_START = pytest.StashKey[float]()     # the process's CPU seconds when the test's setup began
+_CONFIG: dict = {}                         # "config": this session's config (pytest_runtest_logreport has none)
+
+
+def pytest_configure(config):
+    _CONFIG["config"] = config
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    item.stash[_CPU_START] = _cpu_seconds()
+
+
 @pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_protocol(item, nextitem):
-    """Record each test's CPU time (setup, call, teardown) for --cpu-durations."""
-    start = _cpu_seconds()
-    yield
-    seconds = _cpu_seconds() - start
-    if item.config.getoption("--cpu-durations") is not None:
-        item.config.stash.setdefault(_CPU, {})[item.nodeid] = seconds
-    log = item.config.getoption("--cpu-log")
-    if log:
-        with open(log, "a") as fh:
-            fh.write(f"{seconds:.2f} {item.nodeid}\n")
+def pytest_runtest_makereport(item, call):
+    """Each test's CPU time (setup, call, teardown, in the process that ran it) rides on its teardown report, so
+    the reporting process (xdist's controller, or this one) can sum it for --cpu-durations and --cpu-log."""
+    outcome = yield
+    if call.when == "teardown" and _CPU_START in item.stash:
+        outcome.get_result().user_properties.append(("cpu_seconds", _cpu_seconds() - item.stash[_CPU_START]))
+
+
+def pytest_runtest_logreport(report):
+    """The reporting process records each test's CPU time (--cpu-durations) and appends it to --cpu-log."""
+    config = _CONFIG.get("config")
+    if report.when != "teardown" or config is None or _is_worker(config):
+        return
+    for key, seconds in report.user_properties:
+        if key != "cpu_seconds":
+            continue
+        if config.getoption("--cpu-durations") is not None:
+            config.stash.setdefault(_CPU, {})[report.nodeid] = seconds
+        log = config.getoption("--cpu-log")
+        if log:
+            with open(log, "a") as fh:
+                fh.write(f"{seconds:.2f} {report.nodeid}\n")
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """xdist's controller: the slow tests a worker deselected (every worker collects the same set)."""
+    n = getattr(node, "workeroutput", {}).get("slow_deselected", 0)
+    if n:
+        node.config._rnsfmu_slow_deselected = n
 
 
 def _write_cpu_durations(terminalreporter, config):

@@ -34,35 +34,14 @@ from fmpy.validation import validate_fmu  # noqa: E402
 
 from rnsfmu.fmu import build_fmu  # noqa: E402
 from rnsfmu.fmu.codegen import SpecError  # noqa: E402
-from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE  # noqa: E402
-from fmpy.logging import addLoggerProxy  # noqa: E402
-from test_fmu_wrapper import _SINKS, CALLBACKS, ERROR, Built, Slave, _fmutool, _log, feed_spec, osc_spec  # noqa: E402
+from test_fmu_wrapper import (_SINKS, CALLBACKS, ERROR, Built, Slave, _fmutool, feed_spec,  # noqa: E402
+                              live_logger_proxy, osc_spec)
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
 PAPER_TITLE = ("Task-space dynamics and motion/force control of fixed-base manipulators under reaction "
                "null-space-based redundancy resolution")
 LEVELS = ("Level", [("off", 0, "no forcing"), ("low", 1, "forcing 0.1 sin(3 t)"), ("high", 2, "forcing 0.2 sin(3 t)")])
-
-
-_KEEP: list = []
-
-
-def live_logger_proxy(log=_log) -> None:
-    """Point fmpy's logger proxy at a live Python logger.
-
-    fmpy's native proxy (fmpy.logging.addLoggerProxy) keeps ONE Python logger per process,
-    the last one registered, for every callback structure it proxies (fmpy's default
-    callbacks included). Code that registers a short-lived one (ssp/runner.py's simulate
-    does, with callbacks local to the call) leaves it dangling once that is freed: the next
-    message through the proxy calls freed memory (SIGILL). Our FMUs now log errors whatever
-    loggingOn says, so a test that provokes one must make sure the proxy's logger is alive.
-    A fresh structure each time: registering one twice would make the proxy call itself."""
-    cb = fmi2CallbackFunctions()
-    fn = fmi2CallbackLoggerTYPE(log)
-    cb.logger = fn
-    addLoggerProxy(byref(cb))
-    _KEEP.append((cb, fn))
 
 
 @pytest.fixture(autouse=True)

@@ -37,13 +37,18 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,  # noqa: E402
 
 from rnsfmu.fmu import FmuSpec, Variable, build_fmu  # noqa: E402
 from rnsfmu.fmu.codegen import SpecError  # noqa: E402
-from test_fmu_wrapper import ERROR, Built, Slave, feed_spec  # noqa: E402
+from test_fmu_wrapper import ERROR, Built, Slave, feed_spec, live_logger_proxy  # noqa: E402
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
 DISCARD = 2
 LAST_SUCCESSFUL_TIME = 2   # fmi2StatusKind fmi2LastSuccessfulTime
 MAX_SUBSTEPS = 1_000_000   # RNS_MAX_SUBSTEPS of cosimulation.c
+
+
+@pytest.fixture(autouse=True)
+def _live_proxy():
+    live_logger_proxy()         # the log of Slave's instances reaches _SINKS whatever ran before
 
 # Offsets of the serialized image (the layout comment of cosimulation.c).
 OFF_TIME, OFF_START, OFF_STOP, OFF_LAST = 96, 104, 112, 120

@@ -148,6 +148,31 @@ CALLBACKS.logger = fmi2CallbackLoggerTYPE(_log)
 CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
 CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
 addLoggerProxy(byref(CALLBACKS))
+_KEEP: list = []
+
+
+def live_logger_proxy(log=_log) -> None:
+    """Point fmpy's logger proxy at a live Python logger (``_log`` unless given).
+
+    fmpy's native proxy (fmpy.logging.addLoggerProxy) keeps ONE Python logger per process,
+    the last one registered, for every callback structure it proxies (fmpy's default
+    callbacks included). Code that registers another (ssp/runner.py's simulate does, with
+    callbacks local to the call; fmpy's simulate_fmu too) takes the messages of CALLBACKS'
+    instances away from _SINKS, or leaves the proxy dangling once it is freed: the next
+    message through the proxy calls freed memory (SIGILL). Which test ran before in this
+    process depends on the order (pytest-xdist gives each worker its own), so every test
+    of the modules that read the log points the proxy here first (the autouse fixtures).
+    A fresh structure each time: registering one twice would make the proxy call itself."""
+    cb = fmi2CallbackFunctions()
+    fn = fmi2CallbackLoggerTYPE(log)
+    cb.logger = fn
+    addLoggerProxy(byref(cb))
+    _KEEP.append((cb, fn))
+
+
+@pytest.fixture(autouse=True)
+def _live_proxy():
+    live_logger_proxy()
 
 
 class Slave:

@@ -27,7 +27,7 @@ from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmpy.model_description import read_build_description  # noqa: E402
 
 from rnsfmu.fmu import builder  # noqa: E402
-from test_fmu_docs import live_logger_proxy  # noqa: E402
+from test_fmu_wrapper import live_logger_proxy  # noqa: E402
 from rnsfmu.families.planar.system import connections
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -171,7 +171,7 @@ def master_c(built) -> str:
 def python_master(built) -> np.ndarray:
     """The same master over the shared libraries (fmpy FMU2Slave, its default callbacks)."""
     from fmpy.fmi1 import printLogMessage
-    live_logger_proxy(printLogMessage)   # see test_fmu_docs.live_logger_proxy
+    live_logger_proxy(printLogMessage)   # see test_fmu_wrapper.live_logger_proxy
     n = sum(1 for v in built["rnsfmu_plant"][1].modelVariables if v.name.startswith("tau["))
     conns = connections(n, ("x", "z"))
     slaves = {}
