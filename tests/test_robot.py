@@ -5,13 +5,11 @@ The loop's logic runs on a crafted robot (a fake ``readOnce``/``writeOnce``) in 
 pylibfranka and franka-sim are slow (they start the server themselves on 127.0.0.1, stop it by its PID and
 judge in robot time) and skip with one line where the [robot] extra or the server environment is missing."""
 import json
-import math
 import os
 import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -351,7 +349,12 @@ def test_c_law_on_franka_sim_gives_the_fmu_laws_torques(tmp_path):
         law.close()
     ran = np.isfinite(rows[:, record_columns(7).index("tau_cmd[1]")])
     tau_c = rows[ran][:, record_columns(7).index("tau_cmd[1]"):][:, :7]
-    assert len(tau_c) == 2001 and np.max(np.abs(tau_c)) > 1.0        # the law ran and did something
+    # every cycle the loop ran (2001 in 2 s of robot time; fewer when a loaded machine makes some late: the loop
+    # runs by the robot's clock) had the law's torque, and the law did something
+    m = res["metrics"]
+    assert m["loop_robot_time"] >= 2.0 - 0.5 * robot.CYCLE, m
+    assert m["loop_cycles"] == 2001 or (1000 < m["loop_cycles"] < 2001 and m["loop_late_cycles"] > 0), m
+    assert len(tau_c) == m["loop_cycles"] and np.max(np.abs(tau_c)) > 1.0
     assert np.max(np.abs(tau_fmu - tau_c)) < 1e-9, np.max(np.abs(tau_fmu - tau_c))
 
 
@@ -370,4 +373,6 @@ def test_move_to_start_on_franka_sim(tmp_path):
     assert res["error"] == "" and not res["safety_stop"], res["error"]
     took = res["meta"]["provenance"]["move_to_start_seconds"]
     assert robot.MOVE_MIN_TIME + robot.MOVE_SETTLE <= took < 4.0
-    assert res["metrics"]["max_position_error"] < 5e-3 and res["metrics"]["loop_cycles"] == 1001
+    m = res["metrics"]          # 1001 cycles over 1 s of robot time (fewer if a loaded machine makes some late)
+    assert m["max_position_error"] < 5e-3 and m["loop_robot_time"] >= 1.0 - 0.5 * robot.CYCLE, m
+    assert m["loop_cycles"] == 1001 or (500 < m["loop_cycles"] < 1001 and m["loop_late_cycles"] > 0), m
