@@ -7,7 +7,11 @@ the repository's build/ in every test, so the commands the tests run reuse these
 The ``slow`` marker (registered in pyproject.toml): a test that compiles FMUs other than the four planar linux64 ones
 (the Panda's, other arms', cross-compiled, FMI 3.0, sanitizer builds) or takes more than 20 s. ``pytest -q`` (the
 README's command) deselects them; ``pytest --runslow`` runs everything, ``pytest -m slow`` only them (any ``-m``
-given replaces the default), and a slow test named by its node id (``file.py::test``) runs."""
+given replaces the default), and a slow test named by its node id (``file.py::test``) runs.
+
+The suite runs on pytest-xdist workers (pyproject.toml's addopts: one per core up to 4, a test file at a time on
+one worker): each worker builds what its tests need into build/ (the builder's lock and content hash make the
+second one wait and reuse), and the session fixtures run once per worker. ``-n 0`` runs in this process."""
 import os
 from collections import defaultdict
 from pathlib import Path
@@ -28,7 +32,7 @@ def fmus() -> dict:
 
 @pytest.fixture
 def record():
-    """Print measured worst values (shown with ``pytest -s``)."""
+    """Print measured worst values (shown with ``pytest -n 0 -s``: in this process, uncaptured)."""
     def _record(title, values):
         print(f"\n[{title}] " + ", ".join(f"{k}: {v:.3g}" for k, v in values.items()))
     return _record

@@ -12,7 +12,7 @@ The FMI 3.0 tests (``*_fmi3``) take the FMI 3.0 FMUs of tests/test_fmi3.py (buil
 none): its leaks are LeakSanitizer's.
 
 (the test prints the SPEC path and the command). Normal mode runs a few hundred
-sequences per FMU; ``pytest --long`` thousands. Numbers are printed with ``pytest -s``.
+sequences per FMU; ``pytest --long`` thousands. Numbers are printed with ``pytest -n 0 -s``.
 
 Sanitizer variant: every FMU's ``sources/*.c`` compiled with AddressSanitizer and
 UndefinedBehaviorSanitizer into a separate .so (cached by a content hash of the
