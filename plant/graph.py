@@ -19,9 +19,6 @@ from typing import Sequence
 
 import casadi as ca
 
-_SPECIAL = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST}
-
-
 def split_invariant(f: ca.Function, fixed: Sequence[str], name: str | None = None,
                     opts: dict | None = None) -> tuple[ca.Function, ca.Function]:
     """(pre, main) of the SX Function ``f``: ``pre(*fixed inputs) -> d`` computes every operation of ``f`` whose
@@ -34,7 +31,7 @@ def split_invariant(f: ca.Function, fixed: Sequence[str], name: str | None = Non
     opts = {"cse": True} if opts is None else opts
     fixed_idx = [f.index_in(n) for n in fixed]
     sx_in = f.sx_in()
-    expr: list = [None] * f.sz_w()           # each work slot's value as an expression of f's inputs
+    expr: list = [None] * f.sz_w()           # an invariant slot's value as an expression of the fixed inputs
     invariant: list = [False] * f.sz_w()     # whether it depends on the fixed inputs alone
     computed: list = [False] * f.sz_w()      # invariant and the result of an operation (not an input, a constant)
     lifted: list = [None] * f.sz_w()         # its symbol in main, once main uses it
@@ -63,15 +60,16 @@ def split_invariant(f: ca.Function, fixed: Sequence[str], name: str | None = Non
         elif op == ca.OP_CONST:
             value = ca.SX(f.instruction_constant(k))
             inv, comp, mval = True, False, value
-        elif op in _SPECIAL or len(i) not in (1, 2) or op == ca.OP_CALL:
+        elif len(i) not in (1, 2) or op == ca.OP_CALL:
             raise TypeError(f"split_invariant: {f.name()} has an instruction ({op}) this rewrite does not know")
         else:
-            args = [expr[j] for j in i]
-            value = ca.SX.binary(op, *args) if len(i) == 2 else ca.SX.unary(op, args[0])
             inv = all(invariant[j] for j in i)
             comp = inv
-            mval = None
-            if not inv:
+            value = mval = None                  # expr: needed only where every operand is invariant (pre's work)
+            if inv:
+                args = [expr[j] for j in i]
+                value = ca.SX.binary(op, *args) if len(i) == 2 else ca.SX.unary(op, args[0])
+            else:
                 margs = [in_main(j) for j in i]
                 mval = ca.SX.binary(op, *margs) if len(i) == 2 else ca.SX.unary(op, margs[0])
         slot = o[0]

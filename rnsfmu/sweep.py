@@ -896,12 +896,17 @@ def dask_client(workers: int, log: Path):
         try:
             yield client
         finally:
-            for c in (client, cluster):
-                if c is not None:
-                    try:
-                        c.close(timeout=10)
-                    except Exception:  # noqa: BLE001 - closing a cluster whose workers are gone
-                        pass
+            _close(client, cluster)
+
+
+def _close(client, cluster) -> None:
+    """Close the Client, then the LocalCluster (either may be None), quietly: a scheduler or workers gone already."""
+    for c in (client, cluster):
+        if c is not None:
+            try:
+                c.close(timeout=10)
+            except Exception:  # noqa: BLE001 - closing a cluster whose workers are gone
+                pass
 
 
 def _few_files() -> int | None:
@@ -1081,15 +1086,7 @@ def _run(todo, out_dir, fid, summary, scheduler, workers, build, no_build, progr
                         client.cancel(futures)
                     except Exception:  # noqa: BLE001
                         pass
-                    try:
-                        client.close(timeout=10)
-                    except Exception:  # noqa: BLE001 - a scheduler gone already
-                        pass
-                if cluster is not None:
-                    try:
-                        cluster.close(timeout=10)
-                    except Exception:  # noqa: BLE001
-                        pass
+                _close(client, cluster)
                 write_csv(out_dir)
     summary["new"] = sum(summary["statuses"].values())
     summary["wall_seconds"] = wall

@@ -687,9 +687,7 @@ def simulate(path, algorithm="gauss-seidel", step=None, stop=None, progress=None
 
         for fn, c, vr, n, p, take, idx, into, s, what, lin in propagate:     # initialisation: data-flow order
             if take is not None:
-                take(idx, None, into)
-                if lin is not None:
-                    into[lin[0]] = lin[1] * into[lin[0]] + lin[2]
+                _fill_inputs(take, idx, into, lin)
             st = fn(c, vr, n, p)
             if st > 1:
                 fail(s, what + " after initialisation", st, t0, 0)
@@ -726,9 +724,7 @@ def _python_steps(program, steps, YU, rec, t0, h, N, every, bar, fail) -> None:
         t = t0 + k * h
         for fn, c, vr, n, p, take, idx, into, s, what, lin in program:
             if take is not None:
-                take(idx, None, into)
-                if lin is not None:
-                    into[lin[0]] = lin[1] * into[lin[0]] + lin[2]
+                _fill_inputs(take, idx, into, lin)
             st = fn(c, vr, n, p)
             if st > 1:
                 fail(s, what, st, t, k)
@@ -785,6 +781,14 @@ def _c_steps(lib, program, steps, YU, rec, t0, h, N, every, bar, fail) -> None:
         if last < N and last % every == 0:
             bar.update(last + 1)
         k = k1
+
+
+def _fill_inputs(take, idx, into, lin) -> None:
+    """A program call's gather in Python: into[:] = Y[idx], then the connections' linear transformations (``lin``:
+    places, factors, offsets, or None), as native.py's loop does."""
+    take(idx, None, into)
+    if lin is not None:
+        into[lin[0]] = lin[1] * into[lin[0]] + lin[2]
 
 
 def _linear(rows):
